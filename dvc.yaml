@@ -165,12 +165,15 @@ stages:
     foreach: ${sites}
     do:
       cmd: >-
-        lightsout stage notebooks/09_track.ipynb --section track -p fixes_csv=data/loc/${item}/estimates.csv -p flight_dir=data/twin/${item}/flights/night -p out_dir=data/track/${item} --out-notebook data/notebooks/09_track_${item}.ipynb --outs data/track/${item} --timing data/timings/track_${item}.json
+        lightsout stage notebooks/09_track.ipynb --section track -p fixes_csv=data/loc/${item}/estimates.csv -p flight_dir=data/twin/${item}/flights/night -p map_dir=data/map/${item}/map/map -p labels_dir=data/loc/${item}/segmentation/labels -p confusion=data/seg/student/confusion/confusion.json -p out_dir=data/track/${item} --out-notebook data/notebooks/09_track_${item}.ipynb --outs data/track/${item} --timing data/timings/track_${item}.json
       deps:
         - notebooks/09_track.ipynb
         - data/loc/${item}
         - data/twin/${item}
+        - data/map/${item}/map
+        - data/seg/student
         - lightsout/tracking
+        - lightsout/localization
       params:
         - track
       outs:

@@ -33,6 +33,11 @@ localize:
     huber_1px_3px: {loss: {huber_delta_px: 1.0, clamp_px: 3.0}, max_frames: 20}
     huber_4px_10px: {loss: {huber_delta_px: 4.0, clamp_px: 10.0}, max_frames: 20}
 track:
-  conf: {}
+  conf:
+    # closed loop: each frame's search centred on the filter's prediction, radius
+    # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
+    closed_loop: {enabled: true, yaw: {enabled: false}}
+    # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
+    yaw_study: {levels_deg: [0.0, 1.0, 2.0, 4.0], max_frames: 6}
 evaluate:
   conf: {}

@@ -34,6 +34,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "fit the RGB-thermal homography and write pseudo-labels",
     ),
     "segment": ("lightsout.segmentation.cli_segment", "run a trained model on a folder or flight"),
+    "realcheck": (
+        "lightsout.segmentation.realcheck",
+        "run a thermal student on real thermal frames: box coverage, class mix, contact sheet",
+    ),
     "reconstruct": (
         "lightsout.mapping.cli_reconstruct",
         "pycolmap SfM + georeferencing + densification",
@@ -47,7 +51,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lightsout.tracking.cli",
         "fuse semantic fixes with the drifting onboard prior into one track",
     ),
-    "bench": ("lightsout.bench", "benchmarks that print figures (localize, fusion, render)"),
+    "bench": (
+        "lightsout.bench",
+        "benchmarks that print figures (localize, fusion, render, train, yaw, track)",
+    ),
 }
 
 

@@ -30,6 +30,11 @@ localize:
     forward_only: {loss: {lambda_r: 0.0}, max_frames: 8}
     hard_matching: {loss: {matching: hard}, max_frames: 8}
 track:
-  conf: {}
+  conf:
+    # closed loop: each frame's search centred on the filter's prediction, radius
+    # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
+    closed_loop: {enabled: true, yaw: {enabled: false}}
+    # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
+    yaw_study: {levels_deg: [2.0], max_frames: 1}
 evaluate:
   conf: {}

@@ -13,6 +13,8 @@ BENCHMARKS = {
     "fusion": "lightsout.bench.fusion",
     "render": "lightsout.bench.render",
     "train": "lightsout.bench.train",
+    "yaw": "lightsout.bench.yaw",
+    "track": "lightsout.bench.track",
 }
 
 

@@ -227,9 +227,8 @@ def _miss_rate(scene, smap, C, base, args, rng) -> dict:
         gsd = (fr.height_m - float(np.median(loc.index.xyz[region, 2]))) / camera.fx
         prob = loc._level(fr, R_cw, region, 1, fr.prior_xy, args.radius_m, gsd)
         cands, _ = grid_around(fr.prior_xy, args.radius_m, spacing)
-        loss = FastLoss(prob, loc.weights, loc.conf["loss"], loc.conf["block_px"], args.device)(
-            cands
-        )["loss"]
+        # the same (fast) loss over every candidate of the region: only the search differs
+        loss = FastLoss(prob, loc.weights, loc.conf["loss"], args.device)(cands)["loss"]
         diffs.append(float(np.linalg.norm(cands[int(np.argmin(loss))] - res.xy)))
         logger.info(
             "miss-rate frame %d/%d: |c2f - exhaustive| = %.2f m", len(diffs), len(frames), diffs[-1]

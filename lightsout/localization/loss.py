@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import scipy.fft
 import torch
 from scipy.spatial import cKDTree
 
@@ -223,11 +224,29 @@ def project_candidates(
 class FastLoss:
     """Vectorised L(t) over many candidates (torch, CPU or CUDA); same contract as ``ReferenceLoss``.
 
+    The forward term is always gathered from per-class cost images at the exactly projected points.
+    The reverse term has two implementations:
+
+    - ``reverse="splat"`` (the default, fast): candidates are grouped in blocks; per block the map
+      points are projected at the block centre and splatted to pixels, one distance transform per
+      map class turns them into distance images, and each candidate's edge distances are read from
+      those images at the edge pixels moved by the candidate's image motion (the median motion of
+      its points). Errors: splatting moves a point by at most 0.71 px, and points whose depth
+      differs from the median move a little more or less than the block; the block size keeps that
+      second error under ``splat_tol`` candidate spacings for 95% of the points. Blocks of many
+      candidates (grid levels) evaluate both terms for all of them at once by FFT correlation.
+    - ``reverse="exact"``: per block, the edge/point pairs that can come within the clamp for any
+      candidate of the block are found once with a KD-tree, and each candidate's nearest distances
+      are a scatter-min over them (equal to the reference up to float32 rounding; slower).
+
     Args:
         prob, weights, conf: as for ``ReferenceLoss``.
-        block_px: candidates are processed in blocks whose projections move by at most about this
-            many pixels, which bounds the edge/point pairs the reverse term has to look at.
         device: torch device.
+        reverse: "splat" or "exact".
+        splat_tol: splat mode: largest uniform-motion error tolerated within a block, as a fraction
+            of the candidate spacing (for 95% of the points).
+        block_px: exact mode: candidates are processed in blocks whose projections move by about
+            this many pixels, which bounds the edge/point pairs the reverse term looks at.
     """
 
     def __init__(
@@ -235,38 +254,60 @@ class FastLoss:
         prob: LevelProblem,
         weights: MatchWeights,
         conf: dict,
-        block_px: float = 4.0,
         device: str = "cpu",
-        raster_reverse: bool = False,
+        reverse: str = "splat",
+        splat_tol: float = 0.25,
+        block_px: float = 4.0,
+        corr_min_cands: int = 16,
     ):
-        self.p, self.w, self.conf, self.block_px = prob, weights, conf, block_px
-        self.raster_reverse = raster_reverse
+        if reverse not in ("splat", "exact"):
+            raise ValueError(f"reverse must be 'splat' or 'exact', got {reverse!r}")
+        self.p, self.w, self.conf = prob, weights, conf
+        self.reverse, self.splat_tol, self.block_px = reverse, splat_tol, block_px
+        self.corr_min_cands = corr_min_cands
         self.dev = torch.device(device)
         cam = prob.camera
         h, w = cam.height, cam.width
         delta, clamp = conf["huber_delta_px"], conf["clamp_px"]
         self.rho_c = float(huber_clamped(np.array([np.inf]), delta, clamp)[0])
-        # per predicted class k: rho(DT to E_k); a class without edges costs rho_c everywhere
-        rho_k = np.full((NUM_CLASSES, h, w), self.rho_c, np.float32)
-        for k in np.unique(prob.edges_cls):
-            src = np.where(prob.edge_image == k, 0, 255).astype(np.uint8)
-            dt = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-            rho_k[k] = huber_clamped(dt, delta, clamp)
+        # per predicted class k: rho(DT to E_k); a class without edges costs rho_c everywhere, so
+        # G_y = sum_k Wf[y, k] rho_k = sum_{k with edges} Wf[y, k] rho_k + rho_c sum_{others} Wf[y, k]
+        ek = np.unique(prob.edges_cls)
         present = np.unique(prob.cls) if len(prob.cls) else np.zeros(0, np.int64)
-        G = np.zeros((NUM_CLASSES, h, w), np.float32)
-        for y in present:  # G_y = sum_k Wf[y, k] rho_k, only for map classes that occur
-            G[y] = np.tensordot(weights.forward[y].astype(np.float32), rho_k, axes=1)
-        self.G = torch.from_numpy(G).to(self.dev).reshape(-1)
+        rho_k = np.empty((len(ek), h * w), np.float32)
+        for n, k in enumerate(ek):
+            rho_k[n] = huber_clamped(_distance_to(prob.edge_image == k), delta, clamp).ravel()
+        Wf = weights.forward.astype(np.float32)
+        no_edges = np.setdiff1d(np.arange(NUM_CLASSES), ek)
+        G = (
+            Wf[np.ix_(present, ek)] @ rho_k
+            + self.rho_c * Wf[np.ix_(present, no_edges)].sum(1)[:, None]
+        )
+        self.G = torch.from_numpy(np.ascontiguousarray(G, np.float32)).to(self.dev).reshape(-1)
+        self.G_row = np.zeros(NUM_CLASSES, np.int64)  # map class -> row of G
+        self.G_row[present] = np.arange(len(present))
+        self.present = present
         R = prob.R_cam_from_world
         self.R = torch.from_numpy(R).to(self.dev, torch.float32)
-        self.cls = torch.from_numpy(prob.cls.astype(np.int64)).to(self.dev)
+        self.cls = torch.from_numpy(self.G_row[prob.cls.astype(np.int64)]).to(self.dev)  # G rows
         self.edges = torch.from_numpy(prob.edges_uv).to(self.dev, torch.float32)
         self.ecls = prob.edges_cls.astype(np.int64)
-        self.edge_tree = cKDTree(prob.edges_uv) if len(prob.edges_uv) else None
+        self.edge_tree = None
         self.Wr_e = torch.from_numpy(weights.reverse[self.ecls].astype(np.float32)).to(
             self.dev
         )  # (E, K)
         self.Wr_pos = weights.reverse > 0
+        # map classes that some edge can be explained by: only their distance images are needed
+        used = (
+            self.Wr_pos[np.unique(self.ecls)].any(0)
+            if len(self.ecls)
+            else np.zeros(NUM_CLASSES, bool)
+        )
+        self.wanted = np.flatnonzero(used & np.isin(np.arange(NUM_CLASSES), present))
+        self.ek = ek  # edge classes that occur; an edge's row in the reverse cost images:
+        self.e_row = torch.from_numpy(np.searchsorted(ek, self.ecls)).to(self.dev)
+        self._splats: list[dict] = []  # splat mode: distance images, reused across calls
+        self._sel = None
 
     def _max_shift_px(self, dt: torch.Tensor, X0: torch.Tensor) -> float:
         """An upper bound on how far any in-front point moves in the image over the block's shifts."""
@@ -293,18 +334,9 @@ class FastLoss:
     def _gather(self, uv: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
         """Bilinear lookup of G_cls at uv (M, N, 2) -> (M, N)."""
         h, w = self.p.camera.height, self.p.camera.width
-        u = uv[..., 0].clamp(0, w - 1)
-        v = uv[..., 1].clamp(0, h - 1)
-        u0 = u.floor().clamp(max=max(w - 2, 0))
-        v0 = v.floor().clamp(max=max(h - 2, 0))
-        fu, fv = (u - u0).clamp(0, 1), (v - v0).clamp(0, 1)
-        du, dv = (1 if w > 1 else 0), (w if h > 1 else 0)
-        idx = cls[None] * (h * w) + v0.long() * w + u0.long()
-        G = self.G
-        g00, g01, g10, g11 = G[idx], G[idx + du], G[idx + dv], G[idx + dv + du]
-        return (1 - fv) * ((1 - fu) * g00 + fu * g01) + fv * ((1 - fu) * g10 + fu * g11)
+        return _bilinear(self.G, h, w, uv, cls[None] * (h * w))
 
-    def _reverse(
+    def _reverse_exact(
         self, uv: torch.Tensor, valid: torch.Tensor, uv_c: torch.Tensor, cls: np.ndarray
     ) -> torch.Tensor:
         """Exact reverse term for one block. uv, valid: (Mb, N, ...); uv_c: (N, 2) at the block centre."""
@@ -313,6 +345,8 @@ class FastLoss:
         clamp = float(self.conf["clamp_px"])
         if E == 0 or uv.shape[1] == 0:
             return torch.full((Mb,), self.rho_c, device=self.dev)
+        if self.edge_tree is None:
+            self.edge_tree = cKDTree(self.p.edges_uv)
         disp = torch.where(valid, (uv - uv_c[None]).norm(dim=-1), torch.zeros(1, device=self.dev))
         # any point that comes within the clamp of an edge for some candidate of the block is within
         # clamp + (its largest displacement from the block centre) of it at the centre
@@ -335,52 +369,193 @@ class FastLoss:
         rho = huber_clamped(d2min.sqrt_(), self.conf["huber_delta_px"], clamp).view(Mb, E, K)
         return (rho * self.Wr_e[None]).sum(-1).mean(-1)
 
-    def _reverse_raster(
-        self, uv: torch.Tensor, valid: torch.Tensor, cls: np.ndarray
+    def _splat(self, t_ref: np.ndarray, pad: int) -> dict:
+        """Distance images of the map points projected at ``t_ref``, folded per edge class.
+
+        Returns ``{"t": t_ref, "pad": pad, "H": tensor}``, ``H`` as ``_reverse_images`` on a canvas
+        padded by ``pad`` px so points just outside the image count.
+        """
+        cam = self.p.camera
+        hp, wp = cam.height + 2 * pad, cam.width + 2 * pad
+        X0 = self._camera_points(t_ref)
+        uv_c, _, front_c = project_candidates(cam, X0, self.R, torch.zeros(1, 2, device=self.dev))
+        uc = uv_c[0].cpu().numpy()
+        ui = np.rint(uc[:, 0]).astype(np.int64) + pad
+        vi = np.rint(uc[:, 1]).astype(np.int64) + pad
+        on = front_c[0].cpu().numpy() & (ui >= 0) & (ui < wp) & (vi >= 0) & (vi < hp)
+        H = self._reverse_images(ui, vi, self.p.cls, on, hp, wp)
+        return {"t": np.asarray(t_ref, np.float64), "pad": pad, "H": H.reshape(-1)}
+
+    def _reverse_images(
+        self, ui: np.ndarray, vi: np.ndarray, cls: np.ndarray, on: np.ndarray, hp: int, wp: int
     ) -> torch.Tensor:
-        """Approximate reverse term: points splatted to their nearest pixel, one distance transform
-        per candidate and class. Distances err by at most half a pixel diagonal (0.71 px); used on
-        coarse pyramid levels, whose images are small and whose only job is to find the basin."""
-        Mb = uv.shape[0]
-        E, K = len(self.ecls), NUM_CLASSES
+        """Reverse cost images ``H[yhat] = sum_y Wr[yhat, y] rho(D_y)`` for each edge class in
+        ``self.ek``, (len(ek) * hp * wp,): ``D_y`` is the distance to the points of class ``y``
+        splatted at pixels (ui, vi) where ``on``; a class with no point costs ``rho_c``."""
+        delta, clamp = self.conf["huber_delta_px"], float(self.conf["clamp_px"])
+        rows, ys = [], []
+        for y in self.wanted:
+            m = on & (cls == y)
+            if m.any():
+                mask = np.zeros((hp, wp), bool)
+                mask[vi[m], ui[m]] = True
+                rows.append(huber_clamped(_distance_to(mask), delta, clamp).ravel())
+                ys.append(y)
+        W = self.w.reverse[self.ek].astype(np.float32)  # (len(ek), K)
+        const = self.rho_c * (W.sum(1) - W[:, ys].sum(1))
+        H = np.broadcast_to(const[:, None], (len(self.ek), hp * wp))
+        if ys:
+            H = W[:, ys] @ np.stack(rows) + H
+        return torch.from_numpy(np.ascontiguousarray(H, np.float32)).to(self.dev).reshape(-1)
+
+    def _reverse_splat(
+        self,
+        idx: np.ndarray,
+        cands: np.ndarray,
+        uv: torch.Tensor,
+        valid: torch.Tensor,
+        uv_c: torch.Tensor,
+        size_m: float,
+    ) -> torch.Tensor:
+        """Splatted reverse term for the block ``cands[idx]`` (see the class docstring).
+
+        uv, valid: (Mb, N, ...) at the block's candidates; uv_c (N, 2) at the block centre.
+        """
+        Mb, E = len(idx), len(self.ecls)
+        cam = self.p.camera
+        if E == 0 or uv.shape[1] == 0 or not valid.any():
+            return torch.full((Mb,), self.rho_c, device=self.dev)
+        # each candidate's image motion relative to a cached splat (or a new one centred here)
+        sp, motion = self._anchor(cands[idx], size_m)
+        pad = sp["pad"]
+        hp, wp = cam.height + 2 * pad, cam.width + 2 * pad
+        # edge e_j sees the points moved by `motion`: read the distance image at e_j - motion
+        q = self.edges[None] - motion[:, None] + pad  # (Mb, E, 2)
+        vals = _bilinear(sp["H"], hp, wp, q, self.e_row[None] * (hp * wp))  # (Mb, E)
+        return vals.mean(-1)
+
+    def _anchor(self, cands: np.ndarray, size_m: float) -> tuple[dict, torch.Tensor]:
+        """A splat for ``cands`` and their image motions relative to it: the cached splat whose
+        centre is within half a block of all of them and whose canvas covers their motion, or a
+        new one centred on them (with 8 px of headroom for later calls)."""
+        clamp = float(self.conf["clamp_px"])
+        for sp in self._splats:
+            if np.all(np.abs(cands - sp["t"]) <= 0.5 * size_m + 1e-9):
+                motion = self._motion(sp["t"], cands)
+                if float(motion.abs().max()) + clamp + 1 <= sp["pad"]:
+                    return sp, motion
+        t = cands.mean(0)
+        motion = self._motion(t, cands)
+        sp = self._splat(t, int(np.ceil(float(motion.abs().max()) + clamp + 9)))
+        self._splats.append(sp)
+        return sp, motion
+
+    def _motion(self, t_from: np.ndarray, cands: np.ndarray) -> torch.Tensor:
+        """Image motion (M, 2) of the map points from ``t_from`` to each candidate: the median
+        motion of a fixed, deterministic subsample of the points visible at the candidate."""
+        cam = self.p.camera
+        X = self._camera_points(t_from)
+        sub = X[:: max(1, len(X) // 512)]
+        zero = torch.zeros(1, 2, device=self.dev)
+        uv0, _, _ = project_candidates(cam, sub, self.R, zero)
+        dt = torch.from_numpy(cands - t_from).to(self.dev, torch.float32)
+        uv, valid, _ = project_candidates(cam, sub, self.R, dt)
+        disp = torch.where(valid[..., None], uv - uv0, torch.full_like(uv, float("nan")))
+        return torch.nan_to_num(disp.nanmedian(dim=1).values, 0.0)
+
+    def _correlate(self, idx: np.ndarray, cands: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """Both terms for one block of many candidates at once, by FFT cross-correlation.
+
+        Every point of the block is assumed to move with the block's median image motion (the
+        block size bounds the error, see ``_block_size_m``); then the forward sum over points and
+        the reverse sum over edges are correlations of splat images with cost images, evaluated
+        for all integer motions at once and read bilinearly at each candidate's motion. Points are
+        splatted bilinearly, so at integer motions the forward term equals the direct bilinear
+        gather. Returns forward, reverse, n_visible, each (Mb,).
+        """
         cam = self.p.camera
         h, w = cam.height, cam.width
-        if E == 0 or uv.shape[1] == 0:
-            return torch.full((Mb,), self.rho_c, device=self.dev)
-        uvn = uv.cpu().numpy()
-        vn = valid.cpu().numpy()
-        ui = np.clip(np.rint(uvn[..., 0]), 0, w - 1).astype(np.int64)
-        vi = np.clip(np.rint(uvn[..., 1]), 0, h - 1).astype(np.int64)
-        wanted = np.flatnonzero(
-            self.Wr_pos[np.unique(self.ecls)].any(0)
-        )  # map classes some edge uses
-        eu, ev = self.p.edges_uv[:, 0].astype(np.int64), self.p.edges_uv[:, 1].astype(np.int64)
-        d = np.full((Mb, E, K), np.inf, np.float32)
-        for m in range(Mb):
-            for y in wanted:
-                on = vn[m] & (cls == y)
-                if not on.any():
-                    continue
-                img = np.full((h, w), 255, np.uint8)
-                img[vi[m, on], ui[m, on]] = 0
-                d[m, :, y] = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[ev, eu]
-        rho = huber_clamped(
-            torch.from_numpy(d).to(self.dev),
-            self.conf["huber_delta_px"],
-            float(self.conf["clamp_px"]),
+        t_c = cands[idx].mean(0)
+        motion = self._motion(t_c, cands[idx])  # (Mb, 2)
+        clamp = float(self.conf["clamp_px"])
+        pad = int(np.ceil(float(motion.abs().max()) + clamp + 2))
+        hp, wp = (scipy.fft.next_fast_len(n + 2 * pad, real=True) for n in (h, w))
+        X0 = self._camera_points(t_c)
+        uv_c, _, front = project_candidates(cam, X0, self.R, torch.zeros(1, 2, device=self.dev))
+        uc, front = uv_c[0].cpu().numpy() + pad, front[0].cpu().numpy()
+        ok = front & (uc[:, 0] >= 0) & (uc[:, 0] < wp - 1) & (uc[:, 1] >= 0) & (uc[:, 1] < hp - 1)
+        uc, cls = uc[ok], self.p.cls[ok]
+        # forward: bilinear splat per map class, against G_y on the canvas (zero outside the image)
+        present = np.unique(cls)
+        u0, v0 = np.floor(uc[:, 0]).astype(np.int64), np.floor(uc[:, 1]).astype(np.int64)
+        fu, fv = uc[:, 0] - u0, uc[:, 1] - v0
+        S = np.zeros((len(present) + 1, hp * wp), np.float32)  # last row: all classes (counts)
+        row = np.searchsorted(present, cls)
+        size = len(present) * hp * wp
+        for du, dv, wt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)),
+                           (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):  # fmt: skip
+            flat = (v0 + dv) * wp + (u0 + du)
+            S[:-1] += np.bincount(row * (hp * wp) + flat, wt, size).reshape(-1, hp * wp)
+        S[-1] = S[:-1].sum(0)
+        Gc = np.zeros((len(present) + 1, hp, wp), np.float32)
+        Gc[:-1, pad : pad + h, pad : pad + w] = (
+            self.G.view(-1, h, w)[self.G_row[present]].cpu().numpy()
         )
-        return (rho * self.Wr_e[None]).sum(-1).mean(-1)
+        Gc[-1, pad : pad + h, pad : pad + w] = 1.0  # the image: counts the visible points
+        # reverse: H_yhat from the points splatted at the block centre, against the edge images
+        ui, vi = np.rint(uc[:, 0]).astype(np.int64), np.rint(uc[:, 1]).astype(np.int64)
+        ek = self.ek
+        H = self._reverse_images(ui, vi, cls, np.ones(len(cls), bool), hp, wp).view(-1, hp, wp)
+        eu, ev = self.p.edges_uv[:, 0].astype(np.int64), self.p.edges_uv[:, 1].astype(np.int64)
+        e_flat = (self.e_row.cpu().numpy() * hp + ev + pad) * wp + eu + pad
+        Ec = np.bincount(e_flat, minlength=len(ek) * hp * wp).astype(np.float32)
+        Ec = Ec.reshape(len(ek), hp, wp)
+        A = torch.from_numpy(np.concatenate([S.reshape(-1, hp, wp), Ec]))
+        B = torch.cat([torch.from_numpy(Gc), H])
+        FA, FB = torch.fft.rfft2(A), torch.fft.rfft2(B)
+        prod = FA.conj() * FB  # corr(A, B)(s) = sum_q A(q) B(q + s)
+        nf = len(present)
+        corr = torch.fft.irfft2(
+            torch.stack([prod[:nf].sum(0), prod[nf], prod[nf + 1 :].sum(0)]), s=(hp, wp)
+        )
+        corr = torch.roll(corr, (pad, pad), dims=(1, 2)).reshape(-1)  # index pad + s <-> motion s
+        at = motion + pad
+        fwd_sum = _bilinear(corr, hp, wp, at, 0)
+        n = _bilinear(corr, hp, wp, at, hp * wp)
+        # reverse: sum_j H(e_j - s) = corr(Ec, H)(-s)
+        rev_sum = _bilinear(corr, hp, wp, pad - motion, 2 * hp * wp)
+        E = len(self.ecls)
+        lf = torch.where(n > 0.5, fwd_sum / n.clamp(min=1e-6), torch.full_like(n, self.rho_c))
+        lr = rev_sum / E if E else torch.full_like(n, self.rho_c)
+        return lf, lr, n.round()
 
-    def _blocks(self, cands: np.ndarray) -> list[np.ndarray]:
-        """Split candidates into spatial blocks whose projections move by about ``block_px``."""
+    def _block_size_m(self, X0: torch.Tensor, cands: np.ndarray) -> float:
+        """Side (metres) of a candidate block, from the mode and the depth spread of the points."""
         cam, h = self.p.camera, self.p.centre_offset[2]
         z_ground = float(np.median(self.p.xyz[:, 2])) if len(self.p.xyz) else 0.0
         px_per_m = cam.fx / max(h - z_ground, 1e-3)
-        size_m = max(self.block_px / px_per_m, 1e-6)
+        if self.reverse == "exact":
+            return max(2 * self.block_px / px_per_m, 1e-6)
+        z = X0[:, 2]
+        z = z[z > 1e-6]
+        if len(z) < 2:
+            return 1e9
+        # a point at depth z moves z_ref / z times the block's motion: its error is
+        # |motion| |z_ref / z - 1|, kept under splat_tol candidate spacings for 95% of the points
+        spread = float(torch.quantile((z.median() / z - 1).abs(), 0.95))
+        steps = [np.diff(np.unique(np.round(cands[:, i], 6))) for i in (0, 1)]
+        steps = [d[d > 1e-6].min() for d in steps if (d > 1e-6).any()]
+        spacing_m = min(steps) if steps else 1e9
+        half_m = self.splat_tol * spacing_m / max(spread, 1e-3)
+        return 2 * half_m
+
+    def _blocks(self, cands: np.ndarray, size_m: float) -> list[np.ndarray]:
+        """Split candidates into square spatial blocks of side ``size_m``."""
         xs = np.unique(np.round(cands[:, 0], 9))
-        if len(xs) > 1:  # at least 2 x 2 candidates per block: tiny blocks cost more in overhead
+        if self.reverse == "exact" and len(xs) > 1:
+            # at least 2 x 2 candidates per block: tiny blocks cost more in overhead
             size_m = max(size_m, 2 * float(np.diff(xs).min()))
-        key = np.floor((cands - cands.min(0)) / size_m).astype(np.int64)
+        key = np.floor((cands - cands.min(0)) / max(size_m, 1e-9)).astype(np.int64)
         _, inv = np.unique(key, axis=0, return_inverse=True)
         return [np.nonzero(inv.ravel() == b)[0] for b in range(inv.max() + 1)]
 
@@ -389,13 +564,19 @@ class FastLoss:
         """Args: cands (M, 2) ENU (t_x, t_y). Returns dict of (M,) arrays: loss, forward, reverse, n_visible."""
         cands = np.asarray(cands, np.float64).reshape(-1, 2)
         out = {k: np.zeros(len(cands)) for k in ("loss", "forward", "reverse", "n_visible")}
-        if len(self.p.xyz) == 0:
+        if len(self.p.xyz) == 0 or len(cands) == 0:
             out["forward"][:] = self.rho_c
             out["reverse"][:] = self.rho_c
             out["loss"][:] = (self.conf["lambda_f"] + self.conf["lambda_r"]) * self.rho_c
             return out
         cam = self.p.camera
-        for idx in self._blocks(cands):
+        size_m = self._block_size_m(self._camera_points(cands.mean(0)), cands)
+        for idx in self._blocks(cands, size_m):
+            if self.reverse == "splat" and len(idx) >= self.corr_min_cands and len(self.ecls):
+                lf, lr, n = self._correlate(idx, cands)
+                out["forward"][idx], out["reverse"][idx] = lf.cpu().numpy(), lr.cpu().numpy()
+                out["n_visible"][idx] = n.cpu().numpy()
+                continue
             t_ref = cands[idx].mean(0)
             X0 = self._camera_points(t_ref)
             dt = torch.from_numpy(cands[idx] - t_ref).to(self.dev, torch.float32)
@@ -414,12 +595,13 @@ class FastLoss:
                 (g * valid).sum(-1) / n.clamp(min=1),
                 torch.full_like(n, self.rho_c, dtype=g.dtype),
             )
-            if self.conf["lambda_r"] != 0 and self.raster_reverse:
-                lr = self._reverse_raster(uv, valid, self.p.cls[sel.cpu().numpy()])
-            elif self.conf["lambda_r"] != 0:
-                lr = self._reverse(uv, valid, uv_c[0, sel], self.p.cls[sel.cpu().numpy()])
-            else:
+            if self.conf["lambda_r"] == 0:
                 lr = torch.zeros_like(lf)
+            elif self.reverse == "splat":
+                self._sel = sel
+                lr = self._reverse_splat(idx, cands, uv, valid, uv_c[0, sel], size_m)
+            else:
+                lr = self._reverse_exact(uv, valid, uv_c[0, sel], self.p.cls[sel.cpu().numpy()])
             out["forward"][idx] = lf.cpu().numpy()
             out["reverse"][idx] = lr.cpu().numpy()
             out["n_visible"][idx] = n.cpu().numpy()
@@ -427,3 +609,35 @@ class FastLoss:
             self.conf["lambda_f"] * out["forward"] + self.conf["lambda_r"] * out["reverse"]
         )
         return out
+
+
+def _distance_to(mask: np.ndarray) -> np.ndarray:
+    """Distance (px) from every pixel centre to the nearest ``True`` pixel (inf if none).
+
+    OpenCV's 5x5 chamfer approximation of the Euclidean distance: within the 5 px clamp it errs by
+    at most 0.08 px (1.8%), and it is 6-9x cheaper here than the exact ``DIST_MASK_PRECISE``.
+    """
+    if not mask.any():
+        return np.full(mask.shape, np.inf, np.float32)
+    src = np.where(mask, 0, 255).astype(np.uint8)
+    return cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_5)
+
+
+def _bilinear(
+    flat: torch.Tensor, h: int, w: int, uv: torch.Tensor, offset: torch.Tensor
+) -> torch.Tensor:
+    """Bilinear lookup in images stored row-major in ``flat``; ``offset`` selects the image.
+
+    Args:
+        flat: (n_images * h * w,) values. uv: (..., 2) pixel coordinates (clamped to the image).
+        offset: image start index per element, broadcastable to ``uv.shape[:-1]``.
+    """
+    u = uv[..., 0].clamp(0, w - 1)
+    v = uv[..., 1].clamp(0, h - 1)
+    u0 = u.floor().clamp(max=max(w - 2, 0))
+    v0 = v.floor().clamp(max=max(h - 2, 0))
+    fu, fv = (u - u0).clamp(0, 1), (v - v0).clamp(0, 1)
+    du, dv = (1 if w > 1 else 0), (w if h > 1 else 0)
+    idx = offset + v0.long() * w + u0.long()
+    g00, g01, g10, g11 = flat[idx], flat[idx + du], flat[idx + dv], flat[idx + dv + du]
+    return (1 - fv) * ((1 - fu) * g00 + fu * g01) + fv * ((1 - fu) * g10 + fu * g11)

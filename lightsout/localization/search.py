@@ -17,9 +17,12 @@ Configuration (``default_conf``; override with ``merge_conf``, unknown keys are 
   whose loss is within ``margin`` of the surface's contrast (median minus best) flags "ambiguous".
 - ``temperature``: Laplace approximation ``cov = temperature * inv(Hessian of L)`` (m^2); calibrate
   with ``calibrate_temperature`` on the twin. ``max_std_m``: a larger 1-sigma flags "ambiguous".
+- ``final_level``: ``"climb"`` searches the last spacing by descent over 3x3 neighbourhoods from
+  the previous level's best; ``"grid"`` evaluates its whole square (the paper's literal search).
 - ``subgrid``: refine the final grid optimum by a quadratic fit (also gives the Hessian).
 - ``backend``: ``"fast"`` or ``"reference"``; ``device``: torch device for the fast path;
-  ``block_px``: candidate block size of the fast reverse term.
+  ``reverse``: the fast reverse term, ``"splat"`` (distance images of splatted points; blocks keep
+  the motion error under ``splat_tol`` candidate spacings) or ``"exact"`` (KD-tree pairs, blocks of ``block_px``); see ``loss.py``.
 """
 
 from __future__ import annotations
@@ -58,10 +61,12 @@ default_conf: dict = {
     "temperature": 0.15,  # calibrated on twin-like synthetic frames (docs/localization.md)
     "max_std_m": 5.0,
     "subgrid": True,
+    "final_level": "climb",
     "backend": "fast",
     "device": "cpu",
+    "reverse": "splat",
+    "splat_tol": 0.25,
     "block_px": 4.0,
-    "raster_reverse_min_scale": 4,  # pyramid levels this coarse use the rasterised reverse term (0 = never)
     "torch_threads": 1,  # intra-op threads of the fast path while it runs (0 = leave torch's setting)
 }
 
@@ -78,6 +83,8 @@ class FrameInput:
         height_m: camera height (ENU z) from the barometer.
         centre_offset_xy: (2,) camera centre minus the reported (reference) position, ENU metres.
         prior_xy: (2,) position prior (ENU x, y) of the reference.
+        search_radius_m: this frame's search radius r (None = the conf's ``search_radius_m``), e.g.
+            from a filter's predicted covariance.
     """
 
     frame_id: str
@@ -88,6 +95,7 @@ class FrameInput:
     prior_xy: np.ndarray
     centre_offset_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
     confidence: np.ndarray | None = None
+    search_radius_m: float | None = None
 
 
 @dataclass
@@ -195,9 +203,11 @@ def thin_points(xyz: np.ndarray, cls: np.ndarray, voxel_m: float) -> np.ndarray:
     """Indices keeping the first point of each (class, voxel) cell, in input order (deterministic)."""
     if len(xyz) == 0 or voxel_m <= 0:
         return np.arange(len(xyz))
-    key = np.floor(xyz / voxel_m).astype(np.int64)
-    key = np.concatenate([key, cls[:, None]], 1)
-    _, first = np.unique(key, axis=0, return_index=True)
+    ijk = np.floor(xyz / voxel_m).astype(np.int64)
+    ijk -= ijk.min(0)
+    span = ijk.max(0) + 1
+    key = ((ijk[:, 0] * span[1] + ijk[:, 1]) * span[2] + ijk[:, 2]) * NUM_CLASSES + cls
+    _, first = np.unique(key, return_index=True)
     return np.sort(first)
 
 
@@ -213,34 +223,70 @@ def pyramid_scale(spacing_m: float, px_per_m: float, conf: dict) -> int:
 
 
 def coarse_to_fine(
-    evaluate, prior_xy: np.ndarray, radius: float, spacings: list[float], refine_half_width: float
+    evaluate,
+    prior_xy: np.ndarray,
+    radius: float,
+    spacings: list[float],
+    refine_half_width: float,
+    final_level: str = "grid",
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """Coarse-to-fine grid search over the square [-radius, radius]^2 around ``prior_xy``.
 
     Level 0 covers the whole region at ``spacings[0]``; each later level covers
     ``refine_half_width * spacings[l-1]`` around the previous level's best candidate at ``spacings[l]``.
+    With ``final_level="climb"`` the last level is not a full grid but a descent at its spacing:
+    the 3x3 neighbourhood of the current best is evaluated and the search moves to its best
+    candidate until that is the centre (at most as far as the grid would reach, plus one step).
     Candidates outside the region get an infinite loss.
 
     Args:
-        evaluate: ``evaluate(level, centre (2,), half_width, cands (M, 2)) -> (M,) losses``.
+        evaluate: ``evaluate(level, centre (2,), half_width, cands (M, 2)) -> (M,) losses``; within
+            a level ``centre`` and ``half_width`` stay the same (the area the level may visit).
         prior_xy: (2,) centre of the search region.
+        final_level: "grid" or "climb".
 
     Returns:
-        Per level ``(cands (n*n, 2), loss (n*n,), n)``; the optimum is the last level's argmin.
+        Per level ``(cands (n*n, 2), loss (n*n,), n)``; the optimum is the last level's argmin
+        (for "climb", the last entry is the final 3x3 neighbourhood, its optimum at the centre).
     """
+    if final_level not in ("grid", "climb"):
+        raise ValueError(f"final_level must be 'grid' or 'climb', got {final_level!r}")
     centre = np.asarray(prior_xy, np.float64)
     prior = centre.copy()
-    surfaces = []
-    for lvl, spacing in enumerate(spacings):
-        hw = radius if lvl == 0 else refine_half_width * spacings[lvl - 1]
-        cands, n = grid_around(centre, hw, spacing)
+
+    def run(lvl, c, hw, cands, limit):
         inside = np.all(np.abs(cands - prior) <= radius + 1e-9, axis=1)
+        inside &= np.all(np.abs(cands - c) <= limit + 1e-9, axis=1)
         loss = np.full(len(cands), np.inf)
         if inside.any():
-            loss[inside] = evaluate(lvl, centre, hw, cands[inside])
-        loss = np.where(np.isfinite(loss), loss, np.inf)
+            loss[inside] = evaluate(lvl, c, hw, cands[inside])
+        return np.where(np.isfinite(loss), loss, np.inf)
+
+    surfaces = []
+    n_grid = len(spacings) - (final_level == "climb")
+    for lvl in range(n_grid):
+        hw = radius if lvl == 0 else refine_half_width * spacings[lvl - 1]
+        cands, n = grid_around(centre, hw, spacings[lvl])
+        loss = run(lvl, centre, hw, cands, np.inf)
         surfaces.append((cands, loss, n))
         centre = cands[int(np.argmin(loss))]
+    if final_level == "climb":
+        lvl, step = len(spacings) - 1, spacings[-1]
+        hw = (refine_half_width * spacings[-2] if len(spacings) > 1 else radius) + step
+        start, seen = centre.copy(), {}
+        for _ in range(int(np.ceil(hw / step)) + 1):
+            cands, _ = grid_around(centre, step, step)
+            keys = [tuple(np.round(c / step).astype(np.int64)) for c in cands]
+            new = [i for i, k in enumerate(keys) if k not in seen]
+            if new:
+                for i, v in zip(new, run(lvl, start, hw, cands[new], hw), strict=True):
+                    seen[keys[i]] = v
+            loss = np.array([seen[k] for k in keys])
+            best = int(np.argmin(loss))
+            if best == 4 or not np.isfinite(loss[best]):
+                break
+            centre = cands[best]
+        surfaces.append((cands, loss, 3))
     return surfaces
 
 
@@ -351,10 +397,10 @@ class Localizer:
     def _loss(self, prob: LevelProblem):
         if self.conf["backend"] == "reference":
             return ReferenceLoss(prob, self.weights, self.conf["loss"])
-        s = self.conf["raster_reverse_min_scale"]
-        raster = bool(s) and round(self._camera_width / prob.camera.width) >= s
         c = self.conf
-        return FastLoss(prob, self.weights, c["loss"], c["block_px"], c["device"], raster)
+        return FastLoss(
+            prob, self.weights, c["loss"], c["device"], c["reverse"], c["splat_tol"], c["block_px"]
+        )
 
     # -- one frame ------------------------------------------------------------------------------
     def localize(self, fr: FrameInput) -> FrameResult:
@@ -373,7 +419,6 @@ class Localizer:
 
     def _localize(self, fr: FrameInput) -> FrameResult:
         t0 = time.perf_counter()
-        self._camera_width = fr.camera.width
         nan2, nancov = np.full(2, np.nan), np.full((2, 2), np.nan)
 
         def fail(status: str, reason: str, **kw) -> FrameResult:
@@ -392,7 +437,7 @@ class Localizer:
         if bad:
             return fail("bad_input", bad)
         c = self.conf
-        r = c["search_radius_m"]
+        r = c["search_radius_m"] if fr.search_radius_m is None else float(fr.search_radius_m)
         R_cw = np.asarray(fr.R_enu_from_cam, np.float64).T
         C0 = np.array(
             [
@@ -422,13 +467,16 @@ class Localizer:
         if edge_count == 0:
             return fail("low_evidence", "the class map has no edges")
 
-        last = {}
+        losses, n_visible = {}, {}
 
         def evaluate(lvl: int, centre: np.ndarray, hw: float, cands: np.ndarray) -> np.ndarray:
-            scale = pyramid_scale(c["spacings_m"][lvl], px_per_m, c)
-            prob = self._level(fr, R_cw, region, scale, centre, hw, 1.0 / px_per_m)
-            res = self._loss(prob)(cands)
-            last["n_visible"], last["cands"] = res["n_visible"], cands
+            # one level problem (culling, thinning, edges, distance images) per level
+            if lvl not in losses:
+                scale = pyramid_scale(c["spacings_m"][lvl], px_per_m, c)
+                prob = self._level(fr, R_cw, region, scale, centre, hw, 1.0 / px_per_m)
+                losses[lvl] = self._loss(prob)
+            res = losses[lvl](cands)
+            n_visible.update(zip(map(tuple, cands), res["n_visible"], strict=True))
             return res["loss"]
 
         surfaces = coarse_to_fine(
@@ -437,12 +485,12 @@ class Localizer:
             r,
             c["spacings_m"],
             c["refine_half_width"],
+            c["final_level"],
         )
         cands, loss, n = surfaces[-1]
         best = int(np.argmin(loss))
-        # evaluate() saw only the candidates inside the region: find the best one among them
-        at = np.flatnonzero(np.all(last["cands"] == cands[best], axis=1))
-        n_vis = int(last["n_visible"][at[0]]) if len(at) else 0
+        # evaluate() saw only the candidates inside the region
+        n_vis = int(n_visible.get(tuple(cands[best]), 0))
         if n_vis == 0:
             return fail(
                 "outside_map",
@@ -498,6 +546,10 @@ class Localizer:
             return "height is missing or NaN"
         if not np.all(np.isfinite(fr.prior_xy)):
             return "position prior is missing or NaN"
+        if fr.search_radius_m is not None and not (
+            np.isfinite(fr.search_radius_m) and fr.search_radius_m > 0
+        ):
+            return f"search radius must be a positive number, got {fr.search_radius_m}"
         return ""
 
     def _refine(self, surface, best: int) -> tuple[np.ndarray, np.ndarray, str]:

@@ -4,6 +4,10 @@
   and recommended search region (``predict(increment) -> (centre, radius)``, ``update(fix)``);
 * ``fuse``: the batch ``fuse(fixes, prior, conf)`` over a flight and the ``consistency`` check;
 * ``metrics``: drift-only / fixes-only / fused error tables;
+* ``closed_loop``: ``run_closed_loop(localizer, frames, prior, conf)``, every frame's semantic search
+  centred on the filter's prediction with a radius from its covariance (and ``open_loop``);
+* ``yaw``: ``yaw_search(localizer, frame)``, yaw searched jointly with translation, and
+  ``yaw_injection_study`` (what it buys under injected heading errors);
 * ``attitude``: what an attitude (yaw) error does to a translation-only fix;
 * ``plots``: the trajectory PNG and the rerun logging of the fused track;
 * ``fuse_track``: the pipeline stage (``main(conf, fixes_csv, flight_dir, out_dir)``);

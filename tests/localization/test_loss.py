@@ -143,13 +143,44 @@ class TestLoss:
         w = MatchWeights.from_confusion(_noisy_confusion(), matching)
         cands = frame[2][:2] + np.random.default_rng(2).uniform(-3, 3, (24, 2))
         a = ReferenceLoss(prob, w, _conf())(cands)
-        b = FastLoss(prob, w, _conf())(cands)
-        np.testing.assert_array_equal(a["n_visible"], b["n_visible"])
-        # the reverse term is exact (float32 arithmetic)
-        np.testing.assert_allclose(b["reverse"], a["reverse"], rtol=1e-5, atol=1e-5)
-        # the forward term interpolates rho(DT) bilinearly between pixel centres: a small, bounded bias
-        assert np.max(np.abs(b["forward"] - a["forward"])) < 0.02 * np.max(a["forward"])
-        assert np.argmin(a["loss"]) == np.argmin(b["loss"])
+        exact = FastLoss(prob, w, _conf(), reverse="exact")(cands)
+        np.testing.assert_array_equal(a["n_visible"], exact["n_visible"])
+        # the exact reverse term equals the reference's (float32 arithmetic)
+        np.testing.assert_allclose(exact["reverse"], a["reverse"], rtol=1e-5, atol=1e-5)
+        # the forward term interpolates rho(DT) bilinearly between pixel centres (and the chamfer
+        # DT errs by <= 0.08 px within the clamp): a small, bounded bias
+        assert np.max(np.abs(exact["forward"] - a["forward"])) < 0.03 * np.max(a["forward"])
+        assert np.argmin(a["loss"]) == np.argmin(exact["loss"])
+
+    def test_splat_reverse_is_bounded_and_keeps_the_optimum(self, scene, frame, small_camera):
+        # splatting moves a point by <= 0.71 px, reading the distance image between pixel centres
+        # errs by <= 0.71 px, the chamfer DT by <= 0.08 px; rho is delta-Lipschitz
+        prob = _problem(scene, frame, small_camera)
+        w = MatchWeights.from_confusion(_noisy_confusion())
+        cands = frame[2][:2] + np.random.default_rng(3).uniform(-3, 3, (24, 2))
+        ref = ReferenceLoss(prob, w, _conf())(cands)
+        splat = FastLoss(prob, w, _conf())(cands)
+        assert np.all(np.abs(splat["reverse"] - ref["reverse"]) <= 2.0 * (0.71 + 0.71 + 0.08))
+        # in practice the error is a near-constant offset, far below the bound
+        assert np.std(splat["reverse"] - ref["reverse"]) < 0.1 * np.std(ref["reverse"])
+        assert np.argmin(splat["loss"]) == np.argmin(ref["loss"])
+
+    def test_correlation_path_matches_direct_evaluation(self, scene, frame, small_camera):
+        # a grid of candidates is evaluated by FFT correlation (uniform motion per block); the
+        # same candidates one by one use exact projections: both estimate the same loss surface
+        from lightsout.localization.search import grid_around
+
+        prob = _problem(scene, frame, small_camera)
+        w = MatchWeights.from_confusion(_noisy_confusion())
+        cands, _ = grid_around(frame[2][:2] + [0.3, -0.2], 3.0, 0.5)
+        corr = FastLoss(prob, w, _conf())(cands)
+        direct = FastLoss(prob, w, _conf(), corr_min_cands=10**9)(cands)
+        ref = ReferenceLoss(prob, w, _conf())(cands)
+        for k in ("forward", "reverse"):
+            assert np.max(np.abs(corr[k] - direct[k])) < 0.1 * np.ptp(ref[k]), k
+        assert np.max(np.abs(corr["n_visible"] - ref["n_visible"])) <= 0.02 * ref["n_visible"].max()
+        d = np.linalg.norm(cands[np.argmin(corr["loss"])] - cands[np.argmin(ref["loss"])])
+        assert d <= 0.5 + 1e-9  # within one grid spacing of the reference's optimum
 
     def test_empty_sets_cost_the_clamp(self, scene, frame, small_camera):
         prob = _problem(scene, frame, small_camera)
@@ -161,16 +192,3 @@ class TestLoss:
             out = L(frame[2][None, :2])
             np.testing.assert_allclose(out["forward"], rho_c, rtol=1e-6)
             np.testing.assert_allclose(out["reverse"], rho_c, rtol=1e-6)
-
-
-def test_raster_reverse_error_is_bounded(scene, frame, small_camera):
-    # splatting moves a point by at most half a pixel diagonal; rho is delta-Lipschitz
-    prob = _problem(scene, frame, small_camera)
-    w = MatchWeights.from_confusion(_noisy_confusion())
-    cands = frame[2][:2] + np.random.default_rng(3).uniform(-3, 3, (8, 2))
-    exact = FastLoss(prob, w, _conf())(cands)["reverse"]
-    raster = FastLoss(prob, w, _conf(), raster_reverse=True)(cands)["reverse"]
-    ref = ReferenceLoss(prob, w, _conf())(cands)["reverse"]
-    np.testing.assert_allclose(exact, ref, rtol=1e-5, atol=1e-5)
-    assert np.all(np.abs(raster - ref) <= 2.0 * np.sqrt(0.5) + 1e-6)
-    assert np.argmin(raster) == np.argmin(ref)
