@@ -107,6 +107,11 @@ def test_recordings_read_back(pipeline):
         d / "seg" / "teacher" / "teacher.rrd": ["/samples"],
         d / "seg" / "student" / "student.rrd": ["/samples"],
         d / "loc" / site / "localize.rrd": ["/world/trajectory/estimate", "/world/uav/thermal"],
+        d / "track" / site / "track.rrd": [
+            "/world/trajectory/fused/position",
+            "/world/trajectory/closed_loop/position",
+            "/world/trajectory/closed_loop/search",
+        ],
     }
     for rrd, prefixes in expected.items():
         ents = read_entities(rrd)

@@ -34,6 +34,8 @@ track:
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     closed_loop: {enabled: true, yaw: {enabled: false}}
+    # track.rrd: the fused and the closed-loop tracks (world/trajectory/{fused,closed_loop})
+    write_rrd: true
     # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
     yaw_study: {levels_deg: [2.0], max_frames: 1}
 evaluate:

@@ -15,6 +15,7 @@ BENCHMARKS = {
     "train": "lightsout.bench.train",
     "yaw": "lightsout.bench.yaw",
     "track": "lightsout.bench.track",
+    "calibrate": "lightsout.bench.calibrate",
 }
 
 

@@ -3,11 +3,15 @@
 ``main(conf, inputs, out_dir) -> Path`` writes into ``out_dir``:
 
 - ``report.md``: Table II (raw and bias-corrected, gated), Table III, the ablations, the
-  segmentation tables, the map and tracking summaries, each beside the paper's figures.
-- ``metrics.json``: the headline numbers for ``dvc metrics show``.
+  segmentation tables, the map summary, each beside the paper's figures, and the tracking section
+  (beyond the paper, ``tracking_section``): per site drift only / fixes only (the paper) / fused /
+  closed loop side by side, the yaw-injection study and the trajectory plots.
+- ``metrics.json``: the headline numbers for ``dvc metrics show`` (``tracking``: per site and track
+  RMSE_2D, median, % > 5 m, longest excursion; ``yaw_study``: per site and injected level).
 - ``plots/``: ``errors_<site>.csv`` (per-frame error and edge count, for ``dvc plots``),
   ``trajectory_<site>.png`` (trajectory on the semantic map coloured by error),
-  ``error_vs_edges.png`` and ``triplets_<site>.png`` (thermal / segmentation / map at truth).
+  ``error_vs_edges.png`` and ``triplets_<site>.png`` (thermal / segmentation / map at truth),
+  ``track_fused_<site>.png`` and ``track_closed_loop_<site>.png`` (the track stage's plots).
 - ``trajectories/<site>_{estimate,truth,prior}.tum``: TUM files (``evo_ape tum truth est``).
 """
 
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -99,6 +104,199 @@ class SiteResult:
     semantic_map: SemanticMap | None = None
     labels_dir: Path | None = None  # per-frame class maps <frame_id>.png used by the localiser
     ablations: dict[str, pd.DataFrame] = field(default_factory=dict)  # name -> estimates
+
+
+@dataclass
+class TrackingResult:
+    """What the report needs from one site's track stage (``lightsout.tracking.fuse_track``)."""
+
+    comparison: pd.DataFrame  # comparison.csv: track, rmse_2d_m, median_2d_m, pct_gt_5m, ...
+    yaw_study: pd.DataFrame | None = None  # yaw_study.csv (YAW_STUDY_COLUMNS), None = not run
+    figures: dict[str, Path] = field(default_factory=dict)  # "fused" / "closed_loop" -> PNG
+    closed_loop: dict | None = None  # metrics.json "closed_loop" (decisions, radii), None = off
+    consistency: dict | None = None  # metrics.json "consistency" of the batch fusion
+
+
+#: Tracks of the tracking table, in column order, with their labels.
+TRACK_LABELS = {
+    "drift_only": "drift only (onboard prior)",
+    "fixes_only": "fixes only (the paper, open loop)",
+    "fused": "fused (filter over the open-loop fixes)",
+    "closed_loop": "closed loop (filter; search centred on it)",
+    "closed_loop_fixes": "closed-loop fixes",
+}
+#: Headline metrics of a track: column of comparison.csv -> row label.
+TRACK_METRICS = {
+    "rmse_2d_m": "RMSE_2D (m)",
+    "median_2d_m": "median (m)",
+    "pct_gt_5m": "% > 5 m",
+    "longest_excursion": "longest excursion > 5 m (frames / m of track)",
+    "coverage": "coverage",
+}
+
+
+def _num(v) -> float:
+    return float(v) if v is not None and np.isfinite(float(v)) else float("nan")
+
+
+def _f(v, digits: int = 2) -> str:
+    """A number for a report cell; "n/a" when there is none (e.g. no frame had a position)."""
+    v = _num(v)
+    return "n/a" if not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def tracking_section(
+    tracking: Mapping[str, TrackingResult], out_dir: Path
+) -> tuple[list[str], dict, dict, list[str]]:
+    """The tracking section of the report (beyond the paper).
+
+    Per site, one table with the tracks of ``TRACK_LABELS`` side by side (rows ``TRACK_METRICS``),
+    a line on the closed loop's decisions and search radii, the yaw-injection study (per injected
+    level: translation-only against yaw-search position error, the remaining yaw error and the
+    measured cost factor = median time per frame with the yaw search / translation only), and the
+    track stage's trajectory plots, copied to ``out_dir/plots/track_<kind>_<site>.png`` and
+    embedded.
+
+    Args:
+        tracking: site -> ``TrackingResult``.
+        out_dir: the report folder (its ``plots/`` receives the figures).
+
+    Returns:
+        (markdown lines, ``tracking`` metrics {site: {track: {metric: value}}}, ``yaw_study``
+        metrics {site: {"<level>deg": {...}}}, names of the figures embedded).
+    """
+    lines = [
+        "## Tracking: fixes fused with the drifting onboard prior (beyond the paper)",
+        "",
+        "Errors against the truth over every frame of the night flight (a track without a position "
+        "at a frame counts in `coverage`, not in the errors). *drift only*: the onboard VIO-like "
+        "prior; *fixes only*: the localiser's single-frame fixes, each searched about the prior "
+        "(the paper); *fused*: the Kalman filter over those fixes; *closed loop*: every search "
+        "centred on the filter's prediction and sized by its covariance (`docs/tracking.md`).",
+        "",
+    ]
+    summary = []
+    for site, tr in tracking.items():
+        comp = tr.comparison.set_index("track")
+        summary.append(
+            {"site": site}
+            | {
+                label: f"{_f(comp.rmse_2d_m[t])} / {_f(comp.median_2d_m[t])}"
+                if t in comp.index
+                else "not run"
+                for t, label in TRACK_LABELS.items()
+            }
+        )
+    lines += [
+        "All sites, RMSE_2D / median (m):",
+        "",
+        pd.DataFrame(summary).to_markdown(index=False, disable_numparse=True),
+        "",
+    ]
+    metrics: dict = {}
+    yaw_metrics: dict = {}
+    figures: list[str] = []
+    for site, tr in tracking.items():
+        comp = tr.comparison.set_index("track")
+        tracks = [t for t in TRACK_LABELS if t in comp.index]
+        table = {"metric": list(TRACK_METRICS.values())}
+        metrics[site] = {}
+        for t in tracks:
+            r = comp.loc[t]
+            frames, metres = (
+                _num(r.get("longest_excursion_frames")),
+                _num(r.get("longest_excursion_m")),
+            )
+            table[TRACK_LABELS[t]] = [
+                _f(r.get("rmse_2d_m")),
+                _f(r.get("median_2d_m")),
+                _f(r.get("pct_gt_5m"), 1),
+                f"{_f(frames, 0)} / {_f(metres, 1)}",
+                _f(r.get("coverage")),
+            ]
+            metrics[site][t] = {
+                k: _num(r.get(k))
+                for k in (
+                    "rmse_2d_m",
+                    "median_2d_m",
+                    "pct_gt_5m",
+                    "longest_excursion_frames",
+                    "longest_excursion_m",
+                    "coverage",
+                )
+            }
+        lines += [
+            f"### {site}",
+            "",
+            pd.DataFrame(table).to_markdown(index=False, disable_numparse=True),
+            "",
+        ]
+        if tr.closed_loop:
+            cl = tr.closed_loop
+            rad = cl.get("search_radius_m", {})
+            dec = ", ".join(f"{k} {v}" for k, v in cl.get("decision_counts", {}).items() if v)
+            lines += [
+                f"Closed loop: filter decisions {dec}; search radius "
+                f"{_num(rad.get('min')):.1f} / {_num(rad.get('median')):.1f} / "
+                f"{_num(rad.get('max')):.1f} m (min / median / max); "
+                f"{cl.get('dead_reckoning_frames', 0)} frames in dead reckoning.",
+                "",
+            ]
+        else:
+            lines += ["Closed loop: not run (`track.conf.closed_loop.enabled` is false).", ""]
+        if tr.consistency:
+            c = tr.consistency
+            lines += [f"Filter consistency (fused): {c.get('verdict')} ({c.get('reason')}).", ""]
+        if tr.yaw_study is not None and len(tr.yaw_study):
+            ys = tr.yaw_study
+            rows = []
+            yaw_metrics[site] = {}
+            for lv, g in ys.groupby("yaw_error_deg", sort=True):
+                g = g.set_index("search")
+                if not {"translation", "yaw"} <= set(g.index):
+                    raise ValueError(f"{site}: yaw study level {lv} lacks a translation/yaw row")
+                tr_, yw = g.loc["translation"], g.loc["yaw"]
+                cost = _num(yw.time_ms_median) / _num(tr_.time_ms_median)
+                rows.append(
+                    {
+                        "injected yaw (deg)": f"{lv:g}",
+                        "frames (ok: translation / yaw)": f"{int(yw.n_frames)} "
+                        f"({int(tr_.n_ok)} / {int(yw.n_ok)})",
+                        "translation only: RMSE_2D / median (m)": f"{_f(tr_.rmse_2d_m)} / "
+                        f"{_f(tr_.median_2d_m)}",
+                        "translation only: % > 5 m": _f(tr_.pct_gt_5m, 1),
+                        "yaw search: RMSE_2D / median (m)": f"{_f(yw.rmse_2d_m)} / "
+                        f"{_f(yw.median_2d_m)}",
+                        "yaw search: % > 5 m": _f(yw.pct_gt_5m, 1),
+                        "remaining yaw error, median (deg)": _f(yw.yaw_residual_median_deg),
+                        "cost factor (x)": _f(cost, 1),
+                    }
+                )
+                yaw_metrics[site][f"{lv:g}deg"] = {
+                    "translation_rmse_2d_m": _num(tr_.rmse_2d_m),
+                    "translation_median_2d_m": _num(tr_.median_2d_m),
+                    "yaw_rmse_2d_m": _num(yw.rmse_2d_m),
+                    "yaw_median_2d_m": _num(yw.median_2d_m),
+                    "yaw_residual_median_deg": _num(yw.yaw_residual_median_deg),
+                    "cost_factor": cost,
+                }
+            lines += [
+                "Yaw-injection study (a yaw error of +-level, alternating, injected into each "
+                "frame's attitude; every frame searched about its own prior, translation only "
+                "and with the joint yaw search; cost factor = median time per frame, yaw search "
+                "over translation only):",
+                "",
+                pd.DataFrame(rows).to_markdown(index=False, disable_numparse=True),
+                "",
+            ]
+        else:
+            lines += ["Yaw-injection study: not run (`track.conf.yaw_study.max_frames` is 0).", ""]
+        for kind, png in tr.figures.items():
+            name = f"track_{kind}_{site}.png"
+            shutil.copyfile(png, out_dir / "plots" / name)
+            figures.append(name)
+            lines += [f"![{site}: {kind} track](plots/{name})", ""]
+    return lines, metrics, yaw_metrics, figures
 
 
 def _fmt_table(df: pd.DataFrame, digits: int = 3) -> str:
@@ -216,6 +414,7 @@ def main(
     segmentation: Mapping[str, dict],
     extras: Mapping[str, dict],
     out_dir: str | Path,
+    tracking: Mapping[str, TrackingResult] | None = None,
 ) -> Path:
     """Write the report (see module docstring).
 
@@ -227,6 +426,8 @@ def main(
         extras: free-form sections (``map``, ``tracking``, ``timings``, ...) -> dict, reported as tables
             and merged into metrics.json.
         out_dir: output folder (rewritten whole).
+        tracking: site -> ``TrackingResult`` (the track stage's outputs), reported by
+            ``tracking_section``; None or empty = no tracking section.
     """
     c = merge_conf(default_conf, conf, "evaluate")
     out = Path(out_dir)
@@ -417,7 +618,14 @@ def main(
             "",
         ]
         metrics[section] = d
-    figs = sorted(p.name for p in (out / "plots").glob("*.png"))
+    embedded: list[str] = []
+    if tracking:
+        t_lines, t_metrics, y_metrics, embedded = tracking_section(tracking, out)
+        lines += t_lines
+        metrics["tracking"] = t_metrics
+        if y_metrics:
+            metrics["yaw_study"] = y_metrics
+    figs = sorted(p.name for p in (out / "plots").glob("*.png") if p.name not in embedded)
     lines += ["## Figures", ""] + [f"![{f}](plots/{f})" for f in figs] + [""]
     (out / "report.md").write_text("\n".join(lines))
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1, sort_keys=True) + "\n")

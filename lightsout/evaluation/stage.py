@@ -7,7 +7,9 @@ Inputs, all produced by the pipeline (``dvc.yaml`` declares each as a dependency
 - ``{data_root}/map/<site>/map/map``: the pruned semantic map; ``.../reconstruction/report.yaml``,
   ``.../map/fusion.yaml``, ``.../map/evaluation.yaml``: map statistics.
 - ``{data_root}/seg/{teacher,student}/metrics.json``: segmentation scores.
-- ``{data_root}/track/<site>/metrics.json``: fused-track comparison.
+- ``{data_root}/track/<site>/``: the track stage: ``metrics.json`` (comparison of drift only /
+  fixes only / fused / closed loop, consistency, closed-loop summary), ``yaw_study.csv`` (when the
+  yaw study ran), ``trajectory.png`` and ``trajectory_closed_loop.png``.
 - ``{data_root}/timings/*.json``: stage wall times.
 
 A missing input names the stage that should have made it.
@@ -103,25 +105,39 @@ def evaluate_pipeline(
         map_rows[site] = row
     if any(map_rows.values()):
         extras["map"] = map_rows
-    track = {}
-    for site in sites:
-        p = root / "track" / site / "metrics.json"
-        if p.exists():
-            d = json.loads(p.read_text())
-            comp = d.get("comparison", [])
-            rows = comp if isinstance(comp, list) else [{"track": k, **v} for k, v in comp.items()]
-            for m in rows:
-                track[f"{site}/{m.get('track', '?')}"] = {
-                    k: v
-                    for k, v in m.items()
-                    if isinstance(v, int | float) and not isinstance(v, bool)
-                }
-    if track:
-        extras["tracking"] = track
+    tracking = {site: read_tracking(root / "track" / site, root) for site in sites}
     timings = {
         json.loads(p.read_text())["stage"]: json.loads(p.read_text())["wall_s"]
         for p in sorted((root / "timings").glob("*.json"))
     }
     if timings:
         extras["timings"] = timings
-    return report.main(conf, results, seg, extras, out_dir)
+    return report.main(conf, results, seg, extras, out_dir, tracking=tracking)
+
+
+def read_tracking(track_dir: Path, data_root: Path) -> report.TrackingResult:
+    """One site's track-stage outputs (``lightsout.tracking.fuse_track``) for the report.
+
+    Raises:
+        FileNotFoundError: no ``metrics.json`` (names the track stage).
+        ValueError: a ``metrics.json`` without the comparison (the flight had no truth).
+    """
+    m = json.loads(_need(track_dir / "metrics.json", data_root).read_text())
+    if not m.get("comparison"):
+        raise ValueError(f"{track_dir}/metrics.json has no comparison: the flight needs truth")
+    ys = track_dir / "yaw_study.csv"
+    figures = {
+        kind: track_dir / name
+        for kind, name in (
+            ("fused", "trajectory.png"),
+            ("closed_loop", "trajectory_closed_loop.png"),
+        )
+        if (track_dir / name).exists()
+    }
+    return report.TrackingResult(
+        comparison=pd.DataFrame(m["comparison"]),
+        yaw_study=pd.read_csv(ys) if ys.exists() else None,
+        figures=figures,
+        closed_loop=m.get("closed_loop"),
+        consistency=m.get("consistency"),
+    )

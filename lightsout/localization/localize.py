@@ -49,7 +49,7 @@ default_conf: dict = {
 
 ESTIMATE_COLUMNS = [
     "frame_id", "time_s", "status", "reason", "x_m", "y_m", "z_m", "lat", "lon",
-    "cov_xx", "cov_xy", "cov_yy", "loss", "edge_count", "n_map_points_in_view", "time_ms",
+    "cov_xx", "cov_xy", "cov_yy", "loss", "loss_contrast", "edge_count", "n_map_points_in_view", "time_ms",
     "prior_x_m", "prior_y_m",
 ]  # fmt: skip
 TRUTH_COLUMNS = ["truth_x_m", "truth_y_m", "error_m", "prior_error_m"]
@@ -221,7 +221,7 @@ def _table(flight: Flight, frames: list, results: list, frame) -> pd.DataFrame:
             "frame_id": fr.frame_id, "time_s": float(times.loc[fr.frame_id]), "status": r.status, "reason": r.reason,
             "x_m": r.xy[0], "y_m": r.xy[1], "z_m": fr.height_m if np.all(np.isfinite(r.xy)) else np.nan,
             "cov_xx": r.cov[0, 0], "cov_xy": r.cov[0, 1], "cov_yy": r.cov[1, 1], "loss": r.loss,
-            "edge_count": r.edge_count, "n_map_points_in_view": r.n_map_points_in_view, "time_ms": r.time_ms,
+            "loss_contrast": r.contrast, "edge_count": r.edge_count, "n_map_points_in_view": r.n_map_points_in_view, "time_ms": r.time_ms,
             "prior_x_m": fr.prior_xy[0], "prior_y_m": fr.prior_xy[1],
         })  # fmt: skip
     df = pd.DataFrame(rows)

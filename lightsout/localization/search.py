@@ -13,6 +13,9 @@ Configuration (``default_conf``; override with ``merge_conf``, unknown keys are 
   level, so coarse levels do not drown in points that fall into the same pixel.
 - ``min_edge_density``: the paper's evidence gate (8000 edge pixels in a 640x512 frame), per pixel.
 - ``min_confidence``: edge pixels whose segmentation confidence is lower are dropped.
+- ``min_contrast``: a whole-region loss surface whose relative depth (median - min) / median is
+  below this flags "low_evidence" (a weak match: the class map explains the map little better at
+  the optimum than anywhere); 0 turns the gate off.
 - ``ambiguity``: a second local minimum of the first level farther than ``distance_m`` from the best
   whose loss is within ``margin`` of the surface's contrast (median minus best) flags "ambiguous".
 - ``temperature``: Laplace approximation ``cov = temperature * inv(Hessian of L)`` (m^2); calibrate
@@ -52,12 +55,13 @@ default_conf: dict = {
     "spacings_m": [4.0, 1.0, 0.25],
     "refine_half_width": 1.0,
     "pyramid": "auto",
-    "pyramid_target_px": 2.0,
-    "max_pyramid": 16,
+    "pyramid_target_px": 1.5,
+    "max_pyramid": 8,
     "thin_points": True,
     "min_edge_density": 8000 / (640 * 512),
     "min_confidence": 0.0,
     "ambiguity": {"distance_m": 5.0, "margin": 0.1},
+    "min_contrast": 0.0,  # weak-match gate on (median - min) / median of the first level; 0 = off
     "temperature": 0.15,  # calibrated on twin-like synthetic frames (docs/localization.md)
     "max_std_m": 5.0,
     "subgrid": True,
@@ -108,6 +112,7 @@ class FrameResult:
     xy: np.ndarray
     cov: np.ndarray
     loss: float = float("nan")
+    contrast: float = float("nan")  # (median - min) / median of the whole-region loss surface
     edge_count: int = 0
     n_map_points_in_view: int = 0
     time_ms: float = 0.0
@@ -499,6 +504,7 @@ class Localizer:
                 surfaces=surfaces,
             )
         xy, cov, cov_note = self._refine(surfaces[-1], best)
+        contrast = _contrast(surfaces[0])
         status, reason = "ok", ""
         amb, spread = self._ambiguity(surfaces[0])
         if amb and np.all(np.isfinite(cov)):
@@ -506,6 +512,9 @@ class Localizer:
         gate = c["min_edge_density"] * fr.camera.width * fr.camera.height
         if edge_count < gate:
             status, reason = "low_evidence", f"{edge_count} edge pixels < gate {gate:.0f}"
+        elif contrast < c["min_contrast"]:
+            status = "low_evidence"
+            reason = f"weak match: loss contrast {contrast:.2f} < {c['min_contrast']}"
         elif amb:
             status, reason = "ambiguous", amb
         elif cov_note:
@@ -522,6 +531,7 @@ class Localizer:
             xy,
             cov,
             float(loss[best]),
+            contrast,
             edge_count,
             n_vis,
             1e3 * (time.perf_counter() - t0),
@@ -610,6 +620,15 @@ class Localizer:
         if std > self.conf["max_std_m"]:
             return f"loss surface is flat: {std:.1f} m spread of near-optimal candidates", spread
         return "", spread
+
+
+def _contrast(surface) -> float:
+    """Relative depth (median - min) / median of a loss surface (NaN if it has no finite value)."""
+    loss = surface[1][np.isfinite(surface[1])]
+    if len(loss) == 0:
+        return float("nan")
+    med = float(np.median(loss))
+    return (med - float(loss.min())) / med if med > 0 else 0.0
 
 
 def calibrate_temperature(errors_xy: np.ndarray, cov: np.ndarray) -> float:

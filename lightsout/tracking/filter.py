@@ -40,6 +40,30 @@ degrees of freedom for a consistent filter, and a fix is rejected when ``nis`` e
 ``gate_prob`` quantile (``-2 ln(1 - gate_prob)``, 13.8 for 0.999). Accepted fixes update the state
 with the Joseph form, which keeps ``P`` symmetric positive definite.
 
+Confirmation while the track is not anchored
+--------------------------------------------
+While the filter is *unanchored* (no fix accepted since ``initialise``, or in ``dead_reckoning``)
+its position covariance is wide (``init_sigma_m`` = 10 m, or inflated up to the search limit), so
+the chi-square gate admits almost anything the search can return (at 10 m a 34 m error passes the
+13.8 gate), and a single fix, far more precise than the prediction, would move the state all the way
+to itself: one wrong ``ok`` fix on the first frame then drags the track off and the good fixes that
+follow are gated. The rule: while unanchored, a fix that passes the gate is accepted at once only
+when its innovation is within ``confirm_sigma`` standard deviations of the prediction
+(``nis <= confirm_sigma**2``; 2 sigma = 20 m at 10 m). A fix further out is **held** (decision
+``held``, state untouched) until a later fix agrees with it: their implied corrections
+``z - x_pred`` (each against the prediction at its own frame, so the odometry cancels) lie within
+the chi-square gate of each other under the covariance ``R_1 + R_2 + (P_2 - P_1)`` (the two fixes
+and the drift accumulated in between). The agreeing fix is then **confirmed** (decision
+``confirmed``): the held fix is applied first, carried forward as the correction it implied with its
+covariance plus the drift accumulated since, then the new fix. A fix within the confirmation gate
+is accepted as before and drops the held ones (fix and prior agree). Up to ``confirm_window`` held
+fixes are kept (the newest). Once anchored the gate is tight and every fix is treated as before.
+The price: a genuine prior error above ``confirm_sigma`` sigmas costs one frame (the first good fix
+is held, the second confirms it); two wrong fixes that agree (one compact ambiguous region) still
+pull the track, as in reacquisition; an error within ``confirm_sigma`` sigmas of the prior is
+indistinguishable from the prior's own error with one fix and is accepted. ``confirm_sigma: 0``
+turns the rule off.
+
 Track status and search radius
 ------------------------------
 ``track_status`` is ``tracking`` after an accepted fix, ``coasting`` while fewer than
@@ -78,6 +102,9 @@ Configuration keys (``default_conf``)
 ``dead_reckoning_inflation`` factor on the position covariance per frame in dead reckoning, applied
                         only while ``radius_k * sigma_max < radius_max_m`` (1 = none).
 ``reacquire_n``         consistent rejected fixes needed to re-initialise (0 = never).
+``confirm_sigma``       while unanchored, fixes further than this many sigmas from the prediction
+                        wait for a consistent second fix (0 = never).
+``confirm_window``      held fixes kept while waiting (the newest).
 ``radius_k``, ``radius_growth_per_reject``, ``radius_min_m``, ``radius_max_m``: the search radius.
 """
 
@@ -98,7 +125,16 @@ logger = logging.getLogger(__name__)
 #: Statuses a fix may carry (the localiser's contract).
 FIX_STATUSES = ("ok", "low_evidence", "ambiguous", "outside_map", "bad_input")
 #: Per-frame decisions on a fix.
-DECISIONS = ("accepted", "gated", "skipped_status", "invalid", "reacquired", "no_fix")
+DECISIONS = (
+    "accepted",
+    "gated",
+    "skipped_status",
+    "invalid",
+    "reacquired",
+    "no_fix",
+    "held",
+    "confirmed",
+)
 #: Track statuses.
 TRACK_STATUSES = ("tracking", "coasting", "dead_reckoning")
 
@@ -118,6 +154,8 @@ default_conf: dict[str, Any] = {
     "dead_reckoning_after": 5,
     "dead_reckoning_inflation": 1.1,
     "reacquire_n": 6,
+    "confirm_sigma": 2.0,
+    "confirm_window": 5,
     "radius_k": 3.0,
     "radius_growth_per_reject": 0.25,
     "radius_min_m": 10.0,
@@ -209,6 +247,11 @@ class FixFusionFilter:
         unknown = [s for s in c["accept_status"] if s not in FIX_STATUSES]
         if unknown:
             raise ValueError(f"tracking.filter.accept_status: unknown statuses {unknown}")
+        if c["confirm_sigma"] < 0 or c["confirm_window"] < 1:
+            raise ValueError(
+                "tracking.filter: need confirm_sigma >= 0 and confirm_window >= 1, got "
+                f"{c['confirm_sigma']}, {c['confirm_window']}"
+            )
         self.gate = chi2_2dof_quantile(c["gate_prob"])
         self.n_state = 4 if c["vio_bias_states"] else 2
         self.x: np.ndarray | None = None
@@ -217,6 +260,9 @@ class FixFusionFilter:
         # (correction z - x_pred, fix covariance, P_pp at that frame) for fixes gated since the
         # last accepted one; used to detect a filter that has locked onto a wrong position
         self._rejected: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        # the same for fixes held for confirmation while unanchored
+        self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._anchored = False
         self.counts = dict.fromkeys(DECISIONS, 0)
 
     # ---------------------------------------------------------------- state
@@ -235,6 +281,8 @@ class FixFusionFilter:
             self.P[3, 3] = self.conf["init_scale_sigma"] ** 2
         self.n_since_accept = 0
         self._rejected = []
+        self._held = []
+        self._anchored = False
 
     def _require_init(self) -> None:
         if self.x is None or self.P is None:
@@ -265,6 +313,12 @@ class FixFusionFilter:
         if self.n_since_accept < self.conf["dead_reckoning_after"]:
             return "coasting"
         return "dead_reckoning"
+
+    @property
+    def anchored(self) -> bool:
+        """Whether a fix was accepted since ``initialise`` and the track is not dead reckoning
+        (unanchored, fixes far from the prediction need confirmation; module docstring)."""
+        return self._anchored and self.status != "dead_reckoning"
 
     def search_radius(self) -> float:
         """The recommended search radius around the current estimate, metres (clipped)."""
@@ -343,6 +397,20 @@ class FixFusionFilter:
         self.P = A @ self.P @ A.T + K @ R @ K.T  # Joseph form
         self.P = 0.5 * (self.P + self.P.T)
 
+    def _try_confirm(self, z: np.ndarray, R: np.ndarray) -> bool:
+        """Apply a held fix and ``z`` when their implied corrections agree; see the docstring."""
+        c = z - self.x[:2]
+        P_now = self.P[:2, :2]
+        for k in range(len(self._held) - 1, -1, -1):
+            c1, R1, P1 = self._held[k]
+            drift = P_now - P1
+            S = R1 + R + drift
+            if float((c - c1) @ np.linalg.solve(S, c - c1)) <= self.gate:
+                self._correct(self.x[:2] + c1, R1 + drift)
+                self._correct(z, R)
+                return True
+        return False
+
     def _try_reacquire(self) -> bool:
         n = self.conf["reacquire_n"]
         if n <= 0 or len(self._rejected) < n or self.status != "dead_reckoning":
@@ -373,7 +441,8 @@ class FixFusionFilter:
 
         Returns:
             The decision (``accepted``, ``gated``, ``skipped_status``, ``invalid``, ``reacquired``,
-            ``no_fix``), the track status after it, and the fix's NIS (NaN when not computed).
+            ``no_fix``, ``held``, ``confirmed``), the track status after it, and the fix's NIS
+            against the prediction (NaN when not computed).
         """
         self._require_init()
         if fix is not None and not isinstance(fix, Fix):
@@ -392,20 +461,33 @@ class FixFusionFilter:
                 logger.debug("frame %s: fix with non-finite or non-PD covariance", fix.frame_id)
             else:
                 nis = self._nis(fix.xy, R)
-                if nis <= self.gate:
+                cs = self.conf["confirm_sigma"]
+                needs_confirm = cs > 0 and not self.anchored and nis > cs**2
+                if nis <= self.gate and not needs_confirm:
                     self._correct(fix.xy, R)
                     decision = "accepted"
+                elif nis <= self.gate:
+                    if self._try_confirm(fix.xy, R):
+                        decision = "confirmed"
+                    else:
+                        decision = "held"
+                        self._held.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
+                        self._held = self._held[-self.conf["confirm_window"] :]
                 else:
                     decision = "gated"
                     self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
-        if decision == "accepted":
+        if decision in ("accepted", "confirmed"):
             self.n_since_accept = 0
             self._rejected = []
+            self._held = []
+            self._anchored = True
         else:
             self.n_since_accept += 1
             if decision == "gated" and self._try_reacquire():
                 decision = "reacquired"
                 self.n_since_accept = 0
                 self._rejected = []
+                self._held = []
+                self._anchored = True
         self.counts[decision] += 1
         return UpdateOutcome(decision, self.status, nis)

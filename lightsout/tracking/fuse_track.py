@@ -10,7 +10,8 @@ and the flight (``frames.csv`` = drifting prior, and ``truth/poses.csv`` when pr
                                metrics (only with truth)
     out_dir/metrics.json       resolved conf, decision counts, consistency verdict, comparison
     out_dir/trajectory.png     top-down plot (conf ``plot``)
-    out_dir/track.rrd          rerun recording of the fused track (conf ``write_rrd``)
+    out_dir/track.rrd          rerun recording of the fused track (conf ``write_rrd``), and of the
+                               closed loop's when it ran (``world/trajectory/{fused,closed_loop}``)
 
 With ``closed_loop.enabled`` (needs ``map_dir``) it also localises the flight in closed loop
 (``lightsout.tracking.closed_loop``: every search centred on the filter's prediction, radius from
@@ -208,16 +209,22 @@ def main(
                 title=f"{flight.name}: closed loop (search centred on the filter)",
             )
     if conf["write_rrd"]:
-        import rerun as rr
+        from ..recording import open_recording
+        from .plots import CLOSED_LOOP_ENTITY, log_fused_track
 
-        from .plots import log_fused_track
-
-        rec = rr.RecordingStream("lightsout", recording_id=f"tracking-{flight.name}")
-        rec.save(tmp / "track.rrd")
-        rec.log(
-            "world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True
-        )  # ENU: x east, y north, z up
-        log_fused_track(rec, fused, prior.z_m.to_numpy(float), prior, truth)
+        # the shared layout: class table at "/", "world" = site ENU (x east, y north, z up)
+        rec = open_recording(f"lightsout-tracking-{flight.name}", tmp / "track.rrd")
+        z = prior.z_m.to_numpy(float)
+        log_fused_track(rec, fused, z, prior, truth)
+        if closed is not None:
+            log_fused_track(
+                rec,
+                closed,
+                z[: len(closed)],
+                entity=CLOSED_LOOP_ENTITY,
+                search_square=True,
+                line_colour=(0, 190, 110),
+            )
         rec.flush()
         rec.disconnect()
     if out_dir.exists():

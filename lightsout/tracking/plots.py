@@ -6,6 +6,9 @@ Rerun entities (stable paths, static things logged once):
 * ``world/trajectory/fused/position``: the current fused position (``Points3D``);
 * ``world/trajectory/fused/covariance``: its ``n_sigma`` covariance ellipse (a closed line strip);
 * ``world/trajectory/fused/search``: the recommended search circle of the frame;
+* ``world/trajectory/closed_loop`` with the same children (``position``, ``covariance``,
+  ``search``: the square the closed loop's localiser actually searched) and ``.../fixes``: the fix
+  each of its searches returned, coloured by the filter's decision (when the stage ran it);
 * ``world/trajectory/prior`` and ``world/trajectory/truth`` (static, whole tracks) when given.
 
 Positions are logged in the site's ENU frame (x east, y north, z up); the caller sets
@@ -26,6 +29,8 @@ DECISION_COLOURS = {
     "accepted": "tab:green",
     "gated": "tab:red",
     "reacquired": "tab:purple",
+    "confirmed": "tab:olive",
+    "held": "tab:cyan",
     "skipped_status": "tab:orange",
     "invalid": "black",
 }
@@ -123,6 +128,21 @@ def plot_trajectory(
     return path
 
 
+#: Rerun entity of the batch-fused track and of the closed loop's track.
+FUSED_ENTITY = "world/trajectory/fused"
+CLOSED_LOOP_ENTITY = "world/trajectory/closed_loop"
+
+_DECISION_RGB = {
+    "accepted": (44, 160, 44),
+    "confirmed": (188, 189, 34),
+    "gated": (214, 39, 40),
+    "held": (23, 190, 207),
+    "reacquired": (148, 103, 189),
+    "skipped_status": (255, 127, 14),
+    "invalid": (0, 0, 0),
+}
+
+
 def log_fused_track(
     rec,
     fused: pd.DataFrame,
@@ -131,17 +151,25 @@ def log_fused_track(
     truth: pd.DataFrame | None = None,
     timeline: str = "frame",
     n_sigma: float = 2.0,
+    entity: str = FUSED_ENTITY,
+    search_square: bool = False,
+    line_colour: tuple[int, int, int] = (40, 120, 255),
 ) -> None:
-    """Log the fused track, its covariance ellipses and search circles to a rerun recording.
+    """Log a filter track, its covariance ellipses and search regions to a rerun recording.
 
     Args:
         rec: a ``rerun.RecordingStream``.
-        fused: output of ``fuse``.
+        fused: output of ``fuse`` (or of ``closed_loop.run_closed_loop``: with its ``fix_x_m,
+            fix_y_m`` columns the fixes are logged too, at ``<entity>/fixes``).
         z_m: height at which to draw the track (scalar or (N,) per frame, e.g. the true or
             barometric height), ENU metres.
         prior, truth: optional whole tracks, logged once as static strips.
         timeline: the sequence timeline; frame k of ``fused`` is logged at sequence k.
         n_sigma: ellipse size.
+        entity: where the track goes (``FUSED_ENTITY``, ``CLOSED_LOOP_ENTITY``).
+        search_square: draw the search region as the square of half-width ``search_radius_m``
+            that the localiser searches (the closed loop), not the recommended circle.
+        line_colour: colour of the track line.
     """
     import rerun as rr
 
@@ -155,9 +183,12 @@ def log_fused_track(
             rec.log(
                 f"world/trajectory/{name}", rr.LineStrips3D([strip], colors=[colour]), static=True
             )
-    circle = np.stack(
-        [np.cos(np.linspace(0, 2 * np.pi, 65)), np.sin(np.linspace(0, 2 * np.pi, 65))], -1
-    )
+    if search_square:
+        outline = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]])
+    else:
+        a = np.linspace(0, 2 * np.pi, 65)
+        outline = np.stack([np.cos(a), np.sin(a)], -1)
+    has_fixes = {"fix_x_m", "fix_y_m"} <= set(fused.columns)
     status_colour = {
         "tracking": (40, 120, 255),
         "coasting": (255, 170, 0),
@@ -166,18 +197,28 @@ def log_fused_track(
     for k, r in enumerate(fused.itertuples(index=False)):
         rec.set_time(timeline, sequence=k)
         colour = status_colour.get(r.track_status, (128, 128, 128))
-        rec.log("world/trajectory/fused", rr.LineStrips3D([xyz[: k + 1]], colors=[(40, 120, 255)]))
+        rec.log(entity, rr.LineStrips3D([xyz[: k + 1]], colors=[line_colour]))
         rec.log(
-            "world/trajectory/fused/position",
+            f"{entity}/position",
             rr.Points3D(xyz[k : k + 1], colors=[colour], radii=[1.0], labels=[r.track_status]),
         )
         e = covariance_ellipse(np.array([[r.cov_xx, r.cov_xy], [r.cov_xy, r.cov_yy]]), n_sigma)
         ell = np.concatenate([xyz[k, :2] + e, np.full((len(e), 1), z[k])], -1)
-        rec.log("world/trajectory/fused/covariance", rr.LineStrips3D([ell], colors=[colour]))
-        c = np.array([r.pred_x_m, r.pred_y_m]) + r.search_radius_m * circle
+        rec.log(f"{entity}/covariance", rr.LineStrips3D([ell], colors=[colour]))
+        c = np.array([r.pred_x_m, r.pred_y_m]) + r.search_radius_m * outline
         rec.log(
-            "world/trajectory/fused/search",
+            f"{entity}/search",
             rr.LineStrips3D(
                 [np.concatenate([c, np.full((len(c), 1), z[k])], -1)], colors=[(255, 255, 0)]
             ),
         )
+        if has_fixes and np.isfinite([r.fix_x_m, r.fix_y_m]).all():
+            rec.log(
+                f"{entity}/fixes",
+                rr.Points3D(
+                    [[r.fix_x_m, r.fix_y_m, z[k]]],
+                    colors=[_DECISION_RGB.get(r.decision, (128, 128, 128))],
+                    radii=[0.8],
+                    labels=[f"{r.fix_status}: {r.decision}"],
+                ),
+            )

@@ -48,8 +48,8 @@ SCALES: dict[str, dict] = {
         "night_spacing_m": 40.0,
     },
     "default": {
-        "extent_m": 480.0, "cell_m": 0.25, "mesh_m": 1.0, "rgb_scale": 0.25, "thermal_scale": 1.0,
-        "mapping_agl_m": 120.0, "mapping_overlap": (0.75, 0.6), "n_pairs": 60, "night_length_m": 1500.0,
+        "extent_m": 400.0, "cell_m": 0.25, "mesh_m": 1.0, "rgb_scale": 0.25, "thermal_scale": 1.0,
+        "mapping_agl_m": 120.0, "mapping_overlap": (0.7, 0.55), "n_pairs": 30, "night_length_m": 1500.0,
         "night_spacing_m": 25.0,
     },
     "paper": {

@@ -38,9 +38,37 @@ class TestCoarseToFine:
             d = np.linalg.norm(cands - target, axis=1)
             return np.minimum(d, 6.0) + 0.01 * np.linalg.norm(cands, axis=1)
 
-        s = coarse_to_fine(evaluate, np.zeros(2), 30.0, [4.0, 1.0, 0.25], 1.0)
-        cands, loss, _ = s[-1]
-        assert np.linalg.norm(cands[np.argmin(loss)] - target) <= 0.25 * np.sqrt(2) / 2 + 1e-9
+        for final in ("grid", "climb"):
+            s = coarse_to_fine(evaluate, np.zeros(2), 30.0, [4.0, 1.0, 0.25], 1.0, final)
+            cands, loss, _ = s[-1]
+            assert np.linalg.norm(cands[np.argmin(loss)] - target) <= 0.25 * np.sqrt(2) / 2 + 1e-9
+
+    def test_climb_walks_to_the_optimum_and_ends_centred(self):
+        # level 0 (30 m spacing) ends at the origin, 1.1 m from the optimum: the descent must walk
+        # there, visit each candidate once, and end with the optimum at the centre of its 3x3
+        target = np.array([1.0, -0.5])
+        visits = []
+
+        def evaluate(level, centre, hw, cands):
+            if level == 1:
+                visits.extend(map(tuple, np.round(cands, 6)))
+            return np.linalg.norm(cands - target, axis=1)
+
+        s = coarse_to_fine(evaluate, np.zeros(2), 30.0, [30.0, 0.25], 1.0, "climb")
+        cands, loss, n = s[-1]
+        assert n == 3 and np.argmin(loss) == 4
+        np.testing.assert_allclose(cands[4], target, atol=1e-9)
+        assert len(visits) == len(set(visits)) < 9 * 5  # each once, and far fewer than a grid
+
+    def test_climb_stops_at_its_reach(self):
+        # a loss that falls forever along +x: the descent stops where the full grid would end
+        def evaluate(level, centre, hw, cands):
+            return -cands[:, 0]
+
+        s = coarse_to_fine(evaluate, np.zeros(2), 30.0, [4.0, 1.0, 0.25], 1.0, "climb")
+        best = s[-1][0][np.argmin(s[-1][1])]
+        prev_best = s[1][0][np.argmin(s[1][1])]
+        assert np.abs(best - prev_best).max() <= 1.0 * 1.0 + 0.25 + 1e-9
 
     def test_candidates_stay_in_the_region(self):
         seen = []

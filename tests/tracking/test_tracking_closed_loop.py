@@ -207,6 +207,7 @@ def test_stage_runs_the_closed_loop_and_the_yaw_study(world, tmp_path):
         "filter": {"drift_per_m": 0.15},
         "closed_loop": {"enabled": True},
         "yaw_study": {"levels_deg": [2.0], "max_frames": 1},
+        "write_rrd": True,
     }
     with pytest.raises(ValueError, match="map_dir"):
         fuse_track.main(conf, tmp_path / "fixes.csv", fl.root, tmp_path / "t")
@@ -222,3 +223,16 @@ def test_stage_runs_the_closed_loop_and_the_yaw_study(world, tmp_path):
     assert m["closed_loop"]["search_radius_m"]["max"] <= 80.0
     ys = pd.read_csv(out / "yaw_study.csv")
     assert sorted(ys.search) == ["translation", "yaw"] and (ys.n_frames == 1).all()
+    # the recording holds the closed-loop track next to the fused one, at stable paths
+    from lightsout.recording import read_entities
+
+    ents = read_entities(out / "track.rrd")
+    assert "AnnotationContext:context" in ents.get("/", set())
+    for track in ("fused", "closed_loop"):
+        e = f"/world/trajectory/{track}"
+        assert "LineStrips3D:strips" in ents.get(e, set()), (e, sorted(ents))
+        assert "Points3D:positions" in ents.get(f"{e}/position", set()), e
+        for child in ("covariance", "search"):
+            assert "LineStrips3D:strips" in ents.get(f"{e}/{child}", set()), (e, child)
+    assert "Points3D:positions" in ents.get("/world/trajectory/closed_loop/fixes", set())
+    assert "/world/trajectory/fused/fixes" not in ents  # the batch fusion searched nothing

@@ -178,3 +178,63 @@ class TestBiasStates:
             f.predict(R @ d, 1.0)
             f.update(_fix(p + rng.normal(size=2), sigma=1.0, fid=str(k)))
         assert math.degrees(f.x[2]) == pytest.approx(-3.0, abs=0.5)
+
+
+class TestConfirmation:
+    """While unanchored, a fix far from the prediction waits for a second, consistent fix."""
+
+    static = {"drift_per_m": 0.0, "drift_var_per_s": 0.0, "fix_sigma_floor_m": 0.0}
+
+    def test_held_then_confirmed_is_the_information_weighted_mean(self):
+        """Without motion or process noise, holding a fix and applying it on confirmation gives
+        the same posterior as the batch information-weighted mean of prior and both fixes."""
+        f = FixFusionFilter(self.static)
+        x0, s0 = np.zeros(2), 10.0
+        f.initialise(x0, s0)
+        z1, z2 = np.array([30.0, 1.0]), np.array([29.0, -0.5])
+        R1, R2 = np.diag([1.0, 0.5]), np.diag([0.7, 1.2])
+        first = f.update(Fix("0", "ok", z1, R1))
+        # 30 m at 10 m sigma: inside the 0.999 gate (13.8) but beyond 2 sigma (4)
+        assert 4.0 < first.nis < chi2_2dof_quantile(0.999)
+        assert first.decision == "held" and not f.anchored
+        np.testing.assert_array_equal(f.position, x0)
+        f.predict(np.zeros(2), 0.0)
+        second = f.update(Fix("1", "ok", z2, R2))
+        assert second.decision == "confirmed" and second.status == "tracking" and f.anchored
+        info = np.eye(2) / s0**2 + np.linalg.inv(R1) + np.linalg.inv(R2)
+        P_ref = np.linalg.inv(info)
+        x_ref = P_ref @ (np.linalg.solve(R1, z1) + np.linalg.solve(R2, z2))
+        np.testing.assert_allclose(f.position_cov, P_ref, rtol=1e-9)
+        np.testing.assert_allclose(f.position, x_ref, rtol=1e-9)
+        assert f.counts["held"] == 1 and f.counts["confirmed"] == 1
+
+    def test_disagreeing_fix_is_held_and_a_fix_near_the_prior_wins(self):
+        f = FixFusionFilter(self.static)
+        f.initialise([0.0, 0.0], 10.0)
+        assert f.update(_fix([30.0, 0.0], fid="0")).decision == "held"
+        f.predict(np.zeros(2))
+        assert f.update(_fix([0.0, -30.0], fid="1")).decision == "held"  # 42 m from the first
+        f.predict(np.zeros(2))
+        out = f.update(_fix([1.0, 1.0], fid="2"))  # within 2 sigma of the prior: accepted at once
+        assert out.decision == "accepted" and f.anchored
+        assert np.linalg.norm(f.position - [1.0, 1.0]) < 0.1
+        # anchored now: the next fix may move the state beyond 2 sigma without confirmation
+        f.predict(np.zeros(2))
+        out = f.update(_fix(f.position + [3.0, 0.0], fid="3"))
+        assert out.nis > 4.0 and out.decision == "accepted"
+
+    def test_confirm_sigma_zero_is_the_plain_gate(self):
+        f = FixFusionFilter({"confirm_sigma": 0.0})
+        f.initialise([0.0, 0.0], 10.0)
+        assert f.update(_fix([30.0, 0.0])).decision == "accepted"
+        with pytest.raises(ValueError, match="confirm_sigma"):
+            FixFusionFilter({"confirm_sigma": -1.0})
+
+    def test_dead_reckoning_unanchors(self):
+        f = FixFusionFilter({"reacquire_n": 0})
+        f.initialise([0.0, 0.0], 1.0)
+        assert f.update(_fix([0.5, 0.0])).decision == "accepted" and f.anchored
+        for _ in range(6):
+            f.predict(np.array([5.0, 0.0]))
+            f.update(None)
+        assert f.status == "dead_reckoning" and not f.anchored

@@ -185,3 +185,37 @@ class TestMetrics:
         other = truth.assign(frame_id=[f"x{k}" for k in range(5)])
         with pytest.raises(ValueError, match="not in the truth"):
             position_errors(other, truth)
+
+
+class TestRobustInitialisation:
+    """The first accepted fix must not drag the track off on its own (filter docstring)."""
+
+    @staticmethod
+    def _case(first_offset_m=(0.0, 0.0), prior_offset_m=(0.0, 0.0), n=60):
+        rng = np.random.default_rng(4)
+        truth = constant_velocity_track(n)
+        prior = drifting_prior(truth, rng, heading_bias_deg=1.0, rw_per_m=0.01)
+        prior[["x_m", "y_m"]] += np.asarray(prior_offset_m)
+        fixes = simulate_fixes(truth, rng, sigma_m=1.0, outlier_rate=0.0)
+        fixes.loc[0, ["x_m", "y_m"]] += np.asarray(first_offset_m)  # still status "ok"
+        return truth, prior, fixes.drop(columns=["is_outlier"])
+
+    def test_planted_30m_first_fix_is_held_and_the_track_recovered(self):
+        truth, prior, fixes = self._case(first_offset_m=(24.0, -18.0))  # 30 m, flagged ok
+        fused = fuse(fixes, prior)
+        assert fused.decision.iloc[0] == "held"
+        assert fused.decision.iloc[1] == "accepted"  # the good fix agrees with the prior
+        err = position_errors(fused, truth).err_m.to_numpy()
+        assert err.max() < 5.0, err.round(1)[:12]
+        # the plain gate (confirmation off) accepts it and runs off: the rule is what saves it
+        plain = fuse(fixes, prior, {"confirm_sigma": 0.0})
+        assert plain.decision.iloc[0] == "accepted"
+        e_plain = position_errors(plain, truth).err_m.to_numpy()
+        assert e_plain[:5].min() > 20.0
+
+    def test_genuine_large_prior_error_is_corrected_by_two_agreeing_fixes(self):
+        truth, prior, fixes = self._case(prior_offset_m=(-21.0, 21.0))  # prior 30 m off at start
+        fused = fuse(fixes, prior)
+        assert list(fused.decision.iloc[:2]) == ["held", "confirmed"]
+        err = position_errors(fused, truth).err_m.to_numpy()
+        assert err[0] > 25.0 and err[1:].max() < 5.0, err.round(1)[:12]
