@@ -70,7 +70,11 @@ def colorize(labels: np.ndarray) -> np.ndarray:
 
 def check_labels(labels: np.ndarray, where: str = "labels") -> None:
     """Raise ValueError naming ``where`` if ``labels`` holds a value that is not a class id or IGNORE."""
-    values = np.unique(labels)
+    labels = np.asarray(labels)
+    if labels.dtype == np.uint8:  # a histogram is much cheaper than sorting
+        values = np.flatnonzero(np.bincount(labels.ravel(), minlength=256))
+    else:
+        values = np.unique(labels)
     bad = [int(v) for v in values if not (0 <= v < NUM_CLASSES or v == IGNORE)]
     if bad:
         raise ValueError(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 
-import cv2
 import numpy as np
 
 from ..taxonomy import IGNORE, NUM_CLASSES, check_labels
@@ -45,12 +44,16 @@ def class_edges(
     """
     labels = _check(labels)
     check_labels(labels, "class map")
-    out = np.full(labels.shape, IGNORE, np.uint8)
+    # a pixel is an edge when one of its 4 neighbours holds another valid class (the border and
+    # IGNORE neighbours do not count): compare the image with its four one-pixel shifts
+    pad = np.pad(labels, 1, constant_values=IGNORE)
     valid = labels != IGNORE
-    for k in np.unique(labels[valid]):
-        other = (valid & (labels != k)).astype(np.uint8)
-        near_other = cv2.dilate(other, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        out[(labels == k) & (near_other > 0)] = k
+    edge = np.zeros(labels.shape, bool)
+    h, w = labels.shape
+    for dv, du in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        nb = pad[dv : dv + h, du : du + w]
+        edge |= (nb != labels) & (nb != IGNORE)
+    out = np.where(edge & valid, labels, np.uint8(IGNORE)).astype(np.uint8)
     return _apply_confidence(out, confidence, min_confidence)
 
 

@@ -27,6 +27,7 @@ KD-tree, and each candidate's nearest distances are a scatter-min over those pai
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -247,6 +248,9 @@ class FastLoss:
             of the candidate spacing (for 95% of the points).
         block_px: exact mode: candidates are processed in blocks whose projections move by about
             this many pixels, which bounds the edge/point pairs the reverse term looks at.
+        corr_min_cands: blocks with at least this many candidates use the FFT correlation.
+        threads: worker threads for the per-class distance transforms (OpenCV and NumPy release
+            the GIL, so 2 uses both cores of a 2-core CPU).
     """
 
     def __init__(
@@ -259,12 +263,14 @@ class FastLoss:
         splat_tol: float = 0.25,
         block_px: float = 4.0,
         corr_min_cands: int = 16,
+        threads: int = 1,
     ):
         if reverse not in ("splat", "exact"):
             raise ValueError(f"reverse must be 'splat' or 'exact', got {reverse!r}")
         self.p, self.w, self.conf = prob, weights, conf
         self.reverse, self.splat_tol, self.block_px = reverse, splat_tol, block_px
         self.corr_min_cands = corr_min_cands
+        self.threads = threads
         self.dev = torch.device(device)
         cam = prob.camera
         h, w = cam.height, cam.width
@@ -275,8 +281,11 @@ class FastLoss:
         ek = np.unique(prob.edges_cls)
         present = np.unique(prob.cls) if len(prob.cls) else np.zeros(0, np.int64)
         rho_k = np.empty((len(ek), h * w), np.float32)
-        for n, k in enumerate(ek):
-            rho_k[n] = huber_clamped(_distance_to(prob.edge_image == k), delta, clamp).ravel()
+
+        def edge_cost(n: int) -> None:
+            rho_k[n] = huber_clamped(_distance_to(prob.edge_image == ek[n]), delta, clamp).ravel()
+
+        _map(edge_cost, range(len(ek)), threads)
         Wf = weights.forward.astype(np.float32)
         no_edges = np.setdiff1d(np.arange(NUM_CLASSES), ek)
         G = (
@@ -393,19 +402,21 @@ class FastLoss:
         ``self.ek``, (len(ek) * hp * wp,): ``D_y`` is the distance to the points of class ``y``
         splatted at pixels (ui, vi) where ``on``; a class with no point costs ``rho_c``."""
         delta, clamp = self.conf["huber_delta_px"], float(self.conf["clamp_px"])
-        rows, ys = [], []
-        for y in self.wanted:
-            m = on & (cls == y)
-            if m.any():
-                mask = np.zeros((hp, wp), bool)
-                mask[vi[m], ui[m]] = True
-                rows.append(huber_clamped(_distance_to(mask), delta, clamp).ravel())
-                ys.append(y)
+        ys = [y for y in self.wanted if np.any(on & (cls == y))]
+        rows = np.empty((len(ys), hp * wp), np.float32)
+
+        def point_cost(n: int) -> None:
+            m = on & (cls == ys[n])
+            mask = np.zeros((hp, wp), bool)
+            mask[vi[m], ui[m]] = True
+            rows[n] = huber_clamped(_distance_to(mask), delta, clamp).ravel()
+
+        _map(point_cost, range(len(ys)), self.threads)
         W = self.w.reverse[self.ek].astype(np.float32)  # (len(ek), K)
         const = self.rho_c * (W.sum(1) - W[:, ys].sum(1))
         H = np.broadcast_to(const[:, None], (len(self.ek), hp * wp))
         if ys:
-            H = W[:, ys] @ np.stack(rows) + H
+            H = W[:, ys] @ rows + H
         return torch.from_numpy(np.ascontiguousarray(H, np.float32)).to(self.dev).reshape(-1)
 
     def _reverse_splat(
@@ -609,6 +620,23 @@ class FastLoss:
             self.conf["lambda_f"] * out["forward"] + self.conf["lambda_r"] * out["reverse"]
         )
         return out
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _map(fn, items, threads: int) -> None:
+    """Run ``fn`` over ``items``, on a shared pool of ``threads`` workers when ``threads > 1``."""
+    items = list(items)
+    if threads <= 1 or len(items) <= 1:
+        for i in items:
+            fn(i)
+        return
+    pool = _POOLS.get(threads)
+    if pool is None:
+        pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="lightsout-loss")
+    for f in [pool.submit(fn, i) for i in items]:
+        f.result()  # re-raises a worker's exception here
 
 
 def _distance_to(mask: np.ndarray) -> np.ndarray:

@@ -71,6 +71,7 @@ default_conf: dict = {
     "reverse": "splat",
     "splat_tol": 0.25,
     "block_px": 4.0,
+    "threads": 2,  # worker threads for the per-class distance transforms of the fast path
     "torch_threads": 1,  # intra-op threads of the fast path while it runs (0 = leave torch's setting)
 }
 
@@ -216,13 +217,17 @@ def thin_points(xyz: np.ndarray, cls: np.ndarray, voxel_m: float) -> np.ndarray:
     return np.sort(first)
 
 
-def pyramid_scale(spacing_m: float, px_per_m: float, conf: dict) -> int:
-    """Power-of-two downsampling factor that makes ``spacing_m`` about ``pyramid_target_px`` pixels."""
+def pyramid_scale(spacing_m: float, px_per_m: float, conf: dict, level: int = 0) -> int:
+    """Power-of-two downsampling factor that makes ``spacing_m`` about ``pyramid_target_px`` pixels
+    (a number, or one per level)."""
     if conf["pyramid"] == "none":
         return 1
     if conf["pyramid"] != "auto":
         raise ValueError(f"pyramid must be 'auto' or 'none', got {conf['pyramid']!r}")
-    ratio = spacing_m * px_per_m / conf["pyramid_target_px"]
+    target = conf["pyramid_target_px"]
+    if isinstance(target, list | tuple):
+        target = target[min(level, len(target) - 1)]
+    ratio = spacing_m * px_per_m / float(target)
     s = 2 ** int(np.floor(np.log2(max(ratio, 1.0))))
     return int(min(s, conf["max_pyramid"]))
 
@@ -349,6 +354,7 @@ class Localizer:
                 f"localize.backend must be 'fast' or 'reference', got {self.conf['backend']!r}"
             )
         self.index = MapIndex(semantic_map)
+        self._full_edges: tuple | None = None  # (class map, its full-resolution edges)
         self.weights = MatchWeights.from_confusion(
             confusion, self.conf["loss"]["matching"], self.conf["loss"]["min_weight"]
         )
@@ -394,7 +400,10 @@ class Localizer:
                     fr.confidence, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST_EXACT
                 )
             )
-        edges = class_edges(labels, conf_map, self.conf["min_confidence"])
+        if scale == 1 and self._full_edges is not None and self._full_edges[0] is fr.labels:
+            edges = self._full_edges[1]  # computed once per frame by localize()
+        else:
+            edges = class_edges(labels, conf_map, self.conf["min_confidence"])
         uv, ecls = edge_pixels(edges)
         off = np.array([fr.centre_offset_xy[0], fr.centre_offset_xy[1], fr.height_m])
         return LevelProblem(cam, R_cw, off, xyz, cls, uv, ecls, edges)
@@ -404,7 +413,14 @@ class Localizer:
             return ReferenceLoss(prob, self.weights, self.conf["loss"])
         c = self.conf
         return FastLoss(
-            prob, self.weights, c["loss"], c["device"], c["reverse"], c["splat_tol"], c["block_px"]
+            prob,
+            self.weights,
+            c["loss"],
+            c["device"],
+            c["reverse"],
+            c["splat_tol"],
+            c["block_px"],
+            threads=c["threads"],
         )
 
     # -- one frame ------------------------------------------------------------------------------
@@ -468,6 +484,7 @@ class Localizer:
             )
         px_per_m = fr.camera.fx / (fr.height_m - z_ground)
         full_edges = class_edges(fr.labels, fr.confidence, c["min_confidence"])
+        self._full_edges = (fr.labels, full_edges)
         edge_count = int((full_edges != IGNORE).sum())
         if edge_count == 0:
             return fail("low_evidence", "the class map has no edges")
@@ -477,7 +494,7 @@ class Localizer:
         def evaluate(lvl: int, centre: np.ndarray, hw: float, cands: np.ndarray) -> np.ndarray:
             # one level problem (culling, thinning, edges, distance images) per level
             if lvl not in losses:
-                scale = pyramid_scale(c["spacings_m"][lvl], px_per_m, c)
+                scale = pyramid_scale(c["spacings_m"][lvl], px_per_m, c, lvl)
                 prob = self._level(fr, R_cw, region, scale, centre, hw, 1.0 / px_per_m)
                 losses[lvl] = self._loss(prob)
             res = losses[lvl](cands)
@@ -545,7 +562,10 @@ class Localizer:
             return f"class map is {fr.labels.shape[1]}x{fr.labels.shape[0]} but the intrinsics are {fr.camera.width}x{fr.camera.height}"
         if fr.labels.dtype != np.uint8:
             return f"class map must be uint8, got {fr.labels.dtype}"
-        bad = np.setdiff1d(np.unique(fr.labels), [*range(NUM_CLASSES), IGNORE])
+        bad = np.setdiff1d(
+            np.flatnonzero(np.bincount(fr.labels.ravel(), minlength=256)),
+            [*range(NUM_CLASSES), IGNORE],
+        )
         if len(bad):
             return f"class map holds values {bad.tolist()} that are not class ids"
         if fr.confidence is not None and fr.confidence.shape != fr.labels.shape:

@@ -182,6 +182,17 @@ class TestLoss:
         d = np.linalg.norm(cands[np.argmin(corr["loss"])] - cands[np.argmin(ref["loss"])])
         assert d <= 0.5 + 1e-9  # within one grid spacing of the reference's optimum
 
+    def test_worker_threads_do_not_change_the_loss(self, scene, frame, small_camera):
+        from lightsout.localization.search import grid_around
+
+        prob = _problem(scene, frame, small_camera)
+        w = MatchWeights.from_confusion(_noisy_confusion())
+        cands, _ = grid_around(frame[2][:2], 2.0, 0.5)
+        one = FastLoss(prob, w, _conf(), threads=1)(cands)
+        two = FastLoss(prob, w, _conf(), threads=2)(cands)
+        for k in ("forward", "reverse", "n_visible"):
+            np.testing.assert_array_equal(one[k], two[k])
+
     def test_empty_sets_cost_the_clamp(self, scene, frame, small_camera):
         prob = _problem(scene, frame, small_camera)
         prob.edges_uv, prob.edges_cls = np.zeros((0, 2)), np.zeros(0, np.int64)
