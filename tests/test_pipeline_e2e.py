@@ -78,6 +78,8 @@ def test_outputs_exist_and_are_sane(pipeline):
         assert est["status"].notna().all()
         m = metrics["localisation"][site]
         assert m["frames"] >= 1 and 0 <= m["median_2d"] < 60.0  # inside the search region's reach
+        # evo, reading the report's TUM files, agrees with our RMSE (TUM rows carry 6 decimals)
+        assert m["evo_ape_rmse"] == pytest.approx(m["rmse_2d"], rel=1e-4, abs=1e-5)
         fusion = yaml.safe_load((d / "map" / site / "map" / "fusion.yaml").read_text())
         kept = json.dumps(fusion)
         assert "kept" in kept

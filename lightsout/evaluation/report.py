@@ -312,6 +312,26 @@ def write_tum(path: Path, times: np.ndarray, xyz: np.ndarray) -> Path:
     return path
 
 
+def evo_ape_rmse(truth_tum: Path, estimate_tum: Path) -> float | None:
+    """evo's absolute trajectory error (translation RMSE, frames matched by timestamp), computed by
+    the evo package itself as an independent check of our RMSE; None if evo is not installed or a
+    file holds no pose."""
+    try:
+        from evo.core import metrics as evo_metrics
+        from evo.core import sync
+        from evo.tools import file_interface
+    except ImportError:
+        return None
+    if min(np.loadtxt(p, ndmin=2).shape[0] for p in (truth_tum, estimate_tum)) == 0:
+        return None
+    ref = file_interface.read_tum_trajectory_file(str(truth_tum))
+    est = file_interface.read_tum_trajectory_file(str(estimate_tum))
+    ref, est = sync.associate_trajectories(ref, est, max_diff=1e-3)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    return float(ape.get_statistic(evo_metrics.StatisticsType.rmse))
+
+
 def project_map(
     smap: SemanticMap, camera, R_world_from_cam: np.ndarray, centre: np.ndarray, radius_px: int = 1
 ) -> np.ndarray:
@@ -473,6 +493,11 @@ def main(
             "pct_gt_5m": raw["pct_gt_5m"],
             "frames": raw["frames"],
             "statuses": {str(k): int(v) for k, v in statuses.items()},
+            # the estimate's TUM file carries the true height, so evo's 3D error is the 2D error
+            "evo_ape_rmse": evo_ape_rmse(
+                out / "trajectories" / f"{name}_truth.tum",
+                out / "trajectories" / f"{name}_estimate.tum",
+            ),
         }
 
     # Table II, raw and bias-corrected; gates in 512x512-equivalent edge pixels
@@ -501,6 +526,22 @@ def main(
         "### The paper (bias-corrected, real flights)",
         "",
         _fmt_table(PAPER_TABLE2),
+        "",
+    ]
+    evo_rows = [
+        f"| {n} | {m['frames']} | {_f(m['rmse_2d'], 3)} | {_f(m['evo_ape_rmse'], 3)} |"
+        for n, m in metrics["localisation"].items()
+    ]
+    lines += [
+        "### Check with evo",
+        "",
+        "`evo_ape tum trajectories/<site>_truth.tum trajectories/<site>_estimate.tum` on the TUM "
+        "files written here (the estimate carries the true height, so evo's translation RMSE is "
+        "the raw RMSE_2D; n/a where evo is not installed):",
+        "",
+        "| site | frames | RMSE_2D, ours (m) | evo_ape RMSE (m) |",
+        "|---|---|---|---|",
+        *evo_rows,
         "",
     ]
     # Table III

@@ -158,3 +158,19 @@ def test_read_tracking_reads_the_track_stage_back(tmp_path):
     )
     with pytest.raises(FileNotFoundError, match="'track' stage"):
         read_tracking(root / "track" / "vic", root)
+
+
+def test_evo_ape_matches_an_independent_rmse(tmp_path):
+    pytest.importorskip("evo", reason="evo is not installed")
+    from lightsout.evaluation.report import evo_ape_rmse, write_tum
+
+    rng = np.random.default_rng(0)
+    t = np.arange(20, dtype=float)
+    truth = np.column_stack([rng.uniform(0, 100, (20, 2)), np.full(20, 150.0)])
+    est = truth + np.column_stack([rng.normal(0, 2.0, (20, 2)), np.zeros(20)])
+    est[[3, 11]] = np.nan  # frames without a fix are left out of the TUM file, not zero-filled
+    a = write_tum(tmp_path / "truth.tum", t, truth)
+    b = write_tum(tmp_path / "est.tum", t, est)
+    ok = np.isfinite(est[:, 0])
+    expected = np.sqrt(np.mean(np.sum((est[ok, :2] - truth[ok, :2]) ** 2, axis=1)))
+    assert evo_ape_rmse(a, b) == pytest.approx(expected, rel=1e-4)
