@@ -24,6 +24,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lightsout.ingest.cli",
         "convert a DJI flight folder (or geotagged photos) into the flight format",
     ),
+    "deny-gnss": (
+        "lightsout.ingest.deny_gnss",
+        "make a GNSS-denied test flight: GNSS to truth/, a drifting VIO-like prior in frames.csv",
+    ),
     "aggregate": (
         "lightsout.segmentation.cli_aggregate",
         "aggregate segmentation data sets into 512x512 tiles",
