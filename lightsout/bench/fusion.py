@@ -66,7 +66,9 @@ def run(args: argparse.Namespace) -> int:
     s = res.stats
     print(f"points: {n:,}  views: {len(views)}  label image: {args.width_px}x{args.height_px}")
     print(
-        f"fusion time: {s['seconds']:.2f} s total, {s['view_seconds']:.2f} s in the per-view loop"
+        f"fusion time: {s['seconds']:.2f} s total ({s['cpu_seconds']:.2f} CPU s), "
+        f"{s['view_seconds']:.2f} s in the per-view loop, {s['setup_seconds']:.2f} s before it "
+        f"(tile index, float32 copy, vote table), {s['final_seconds']:.2f} s after it (majority)"
     )
     print(f"threads: {args.threads}")
     print(f"point-view projections (after tile culling): {s['projections']:,}")
@@ -76,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
         f"{s['projections_per_cpu_s'] / 1e6:.1f} M/s"
     )
     print(f"projections per second (total time): {s['projections'] / s['seconds'] / 1e6:.1f} M/s")
+    print(
+        f"projections per CPU second (total, {s['cpu_seconds']:.2f} CPU s): "
+        f"{s['projections'] / max(s['cpu_seconds'], 1e-9) / 1e6:.1f} M/s"
+    )
     print(
         f"all N x V candidate pairs per second (total time): {n * len(views) / s['seconds'] / 1e6:.1f} M/s"
     )

@@ -161,7 +161,7 @@ def main(
         full = SemanticMap(xyz, fused.cls, frame, rgb, 0.0, {**meta, "fusion": fused.stats})
         write_map(full, work / "labelled")
         edge = SemanticMap(
-            pruned.xyz, pruned.cls, frame, pruned.rgb, conf["prune"]["voxel_size_m"],
+            pruned.xyz, pruned.cls, frame, pruned.rgb, pruned.stats["voxel_size_m"],  # resolved
             {**meta, "fusion": fused.stats, "prune": pruned.stats},
         )  # fmt: skip
         write_map(edge, work / "map")

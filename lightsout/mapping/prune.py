@@ -5,14 +5,41 @@ between neighboring cells are retained while large single-class regions are prun
 keeps about 4 %; its City cloud went from 64M to 3M points).
 
 A voxel's class is the majority class of its labelled points. A voxel is kept when a voxel within
-``neighbourhood`` cells (Chebyshev distance, i.e. the 26-neighbourhood for 1; or the 6 face
-neighbours with ``connectivity: 6``), or the voxel itself, holds a different class. Unlabelled
-points (``IGNORE``) never make an edge and are dropped (counted).
+``neighbourhood`` cells (the 6 face neighbours with ``connectivity: 6``; or the full cube of that
+Chebyshev radius, the 26-neighbourhood for 1), or the voxel itself, holds a different class.
+Unlabelled points (``IGNORE``) never make an edge and are dropped (counted). Voxels whose class
+has fewer than ``min_support`` voxels among their 26 neighbours are label specks: they are
+dropped and do not count as neighbours (counted in ``num_speck_voxels``).
+
+What the kept fraction depends on: every class boundary keeps a band about one voxel deep on each
+side, so the fraction is about ``2 * voxel * (boundary length per unit area) * k``, with
+``k = max(|cos|, |sin|)`` of the boundary direction (0.71 to 1, mean 0.90) for 6-connectivity and
+``|cos| + |sin|`` (1 to 1.41, mean 4/pi = 1.27) for 26, plus the neighbourhoods of label specks.
+Hence the defaults:
+
+* ``voxel_size_m: auto``: the cloud's point spacing (median distance of a labelled point to its
+  nearest labelled neighbour, on up to 200k points). That is the thinnest band the cloud can
+  resolve; a voxel of twice the spacing about doubles the kept fraction (on the tiny twin, 1 m
+  voxels on the 0.5 m dense cloud keep 15-32 %, 0.5 m voxels 10-20 %, both 26-connected), and a
+  voxel below it leaves surface voxels without neighbours. The voxel grid is centred on the
+  cloud's minimum corner (``round``, not ``floor``), so a gridded cloud whose spacing equals the
+  voxel puts each point at a voxel centre, never on a face.
+* ``connectivity: 6``: a transition between face-adjacent cells; the 26-neighbourhood also keeps
+  diagonal neighbours, which widens the band of oblique boundaries and the halo of every speck
+  (1.6-1.75x the points on the tiny twin's maps). The price: a transition across a height step of
+  a voxel or more (slopes, kerbs, the edge of a 2.5D surface) has no face neighbour, so 6 finds
+  fewer true boundaries (within 1 m of a kept point, true labels on the tiny twin: 82-96 % of the
+  true boundary points with 6, 91-99 % with 26); ``connectivity: 26`` is the choice where the
+  kept fraction matters less than recall.
+* ``min_support: 2``: a voxel takes part only if at least two of its 26 neighbours share its class.
+  Isolated one- and two-voxel specks are segmentation noise, and each would otherwise keep its
+  whole neighbourhood; blocks and the interior of lines one voxel wide have two or more.
 
 Configuration (``default_conf``):
-    voxel_size_m: voxel edge length in metres.
+    voxel_size_m: voxel edge length in metres, or ``auto`` (the point spacing, see above).
     neighbourhood: radius in voxels of the neighbourhood searched for another class.
-    connectivity: 26 (full cube of the radius) or 6 (axis-aligned neighbours only).
+    connectivity: 6 (axis-aligned neighbours only) or 26 (full cube of the radius).
+    min_support: same-class voxels among the 26 neighbours a voxel needs to take part (0 = off).
     output: ``points`` keeps the original points of kept voxels; ``voxels`` keeps one point per
         (kept voxel, class): the centroid of that class's points, with their mean colour.
 """
@@ -29,7 +56,15 @@ from ..taxonomy import CLASSES, IGNORE
 
 logger = logging.getLogger(__name__)
 
-default_conf = {"voxel_size_m": 1.0, "neighbourhood": 1, "connectivity": 26, "output": "points"}
+default_conf = {
+    "voxel_size_m": "auto",
+    "neighbourhood": 1,
+    "connectivity": 6,
+    "min_support": 2,
+    "output": "points",
+}
+
+AUTO_SAMPLE = 200_000  # points sampled to estimate the spacing for ``voxel_size_m: auto``
 
 
 class PruneError(ValueError):
@@ -62,6 +97,38 @@ def _offsets(radius: int, connectivity: int) -> np.ndarray:
     if connectivity == 6:
         off = off[(off != 0).sum(1) == 1]
     return off
+
+
+def point_spacing(xyz: np.ndarray, max_points: int = AUTO_SAMPLE, seed: int = 0) -> float:
+    """Median distance from a point to its nearest neighbour (on a seeded sample of the cloud).
+
+    Args:
+        xyz: (N, 3) points, N >= 2.
+        max_points: sample size: the distances are to neighbours in the whole cloud.
+        seed: sampling seed.
+
+    Returns:
+        The spacing in the units of ``xyz``.
+
+    Raises:
+        PruneError: fewer than two points, or all points coincide.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(xyz) < 2:
+        raise PruneError("voxel_size_m: auto needs at least two labelled points")
+    tree = cKDTree(xyz)
+    sample = xyz
+    if len(xyz) > max_points:
+        sample = xyz[np.random.default_rng(seed).choice(len(xyz), max_points, replace=False)]
+    d, _ = tree.query(sample, k=2)
+    spacing = float(np.median(d[:, 1]))
+    if not spacing > 0:
+        raise PruneError(
+            "voxel_size_m: auto: the median nearest-neighbour distance is 0 (duplicated points); "
+            "give voxel_size_m explicitly"
+        )
+    return spacing
 
 
 def voxel_majority(codes: np.ndarray, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,8 +171,13 @@ def prune_to_class_edges(
         raise ConfigError(f"prune.connectivity must be 6 or 26, got {conf['connectivity']}")
     if conf["output"] not in ("points", "voxels"):
         raise ConfigError(f"prune.output must be 'points' or 'voxels', got {conf['output']!r}")
-    if not conf["voxel_size_m"] > 0 or int(conf["neighbourhood"]) < 1:
-        raise ConfigError("prune.voxel_size_m must be > 0 and prune.neighbourhood >= 1")
+    auto = conf["voxel_size_m"] == "auto"
+    if not auto and not (
+        isinstance(conf["voxel_size_m"], (int, float)) and conf["voxel_size_m"] > 0
+    ):
+        raise ConfigError(f"prune.voxel_size_m must be > 0 or 'auto', got {conf['voxel_size_m']!r}")
+    if int(conf["neighbourhood"]) < 1 or int(conf["min_support"]) < 0:
+        raise ConfigError("prune.neighbourhood must be >= 1 and prune.min_support >= 0")
     xyz = np.asarray(xyz, np.float64)
     cls = np.asarray(cls, np.uint8)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or cls.shape != (len(xyz),):
@@ -120,34 +192,55 @@ def prune_to_class_edges(
         raise PruneError("no point is labelled: run label fusion with views that see the cloud")
     li = np.nonzero(labelled)[0]
     r = int(conf["neighbourhood"])
-    # voxel keys, shifted by the radius so neighbours never go negative, hashed into one int64
-    keys = np.floor((xyz[li] - xyz[li].min(0)) / conf["voxel_size_m"]).astype(np.int64) + r
-    span = keys.max(0) + r + 1
+    voxel = point_spacing(xyz[li]) if auto else float(conf["voxel_size_m"])
+    # voxel keys, shifted by the radius (and 1 for the support test) so that neighbours never go
+    # negative, hashed into one int64; the grid is centred on the minimum corner (see module doc)
+    pad = max(r, 1)
+    keys = np.floor((xyz[li] - xyz[li].min(0)) / voxel + 0.5).astype(np.int64) + pad
+    span = keys.max(0) + pad + 1
     if float(span[0]) * float(span[1]) * float(span[2]) > 2**62:
-        raise PruneError(f"voxel grid {span.tolist()} too large for voxel {conf['voxel_size_m']} m")
+        raise PruneError(f"voxel grid {span.tolist()} too large for voxel {voxel} m")
 
     def code(k: np.ndarray) -> np.ndarray:
         return (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
 
     voxels, vclass, inverse = voxel_majority(code(keys), cls[li])
-    # a voxel whose own points disagree is an edge too
-    edge = np.zeros(len(voxels), bool)
-    edge[inverse[cls[li] != vclass[inverse]]] = True
     vk = np.stack(
         [voxels // (span[1] * span[2]), (voxels // span[2]) % span[1], voxels % span[2]], 1
     )
-    for off in _offsets(r, int(conf["connectivity"])):
+
+    def neighbour(off: np.ndarray) -> np.ndarray:
+        """(V,) index of the voxel at ``off`` from each voxel, -1 where it is empty."""
         nc = code(vk + off)
         pos = np.clip(np.searchsorted(voxels, nc), 0, len(voxels) - 1)
-        edge |= (voxels[pos] == nc) & (vclass[pos] != vclass)
+        return np.where(voxels[pos] == nc, pos, -1)
+
+    m = int(conf["min_support"])
+    supported = np.ones(len(voxels), bool)
+    if m > 0:
+        same = np.zeros(len(voxels), np.int32)
+        for off in _offsets(1, 26):
+            nb = neighbour(off)
+            same += (nb >= 0) & (vclass[nb] == vclass)
+        supported = same >= m
+    # a voxel whose own points disagree is an edge too
+    edge = np.zeros(len(voxels), bool)
+    edge[inverse[cls[li] != vclass[inverse]]] = True
+    for off in _offsets(r, int(conf["connectivity"])):
+        nb = neighbour(off)
+        edge |= (nb >= 0) & supported[nb] & (vclass[nb] != vclass)
+    edge &= supported
     stats = {
         "num_input": int(len(xyz)),
         "num_unlabelled_dropped": int((~labelled).sum()),
         "num_voxels": int(len(voxels)),
         "num_edge_voxels": int(edge.sum()),
-        "voxel_size_m": float(conf["voxel_size_m"]),
+        "num_speck_voxels": int((~supported).sum()),
+        "voxel_size_m": voxel,
+        "voxel_size_auto": bool(auto),
         "neighbourhood": r,
         "connectivity": int(conf["connectivity"]),
+        "min_support": m,
         "output": conf["output"],
     }
     if conf["output"] == "points":
@@ -174,9 +267,9 @@ def prune_to_class_edges(
     stats["num_kept"] = int(len(out.xyz))
     stats["kept_fraction"] = float(len(out.xyz) / len(xyz))
     logger.info(
-        "edge pruning (voxel %.3g m, radius %d, %d-conn.): kept %d of %d points (%.2f%%), "
-        "%d unlabelled dropped",
-        conf["voxel_size_m"], r, conf["connectivity"], stats["num_kept"], len(xyz),
-        100 * stats["kept_fraction"], stats["num_unlabelled_dropped"],
+        "edge pruning (voxel %.3g m%s, radius %d, %d-conn., support %d): kept %d of %d points "
+        "(%.2f%%), %d unlabelled dropped, %d speck voxels",
+        voxel, " (auto)" if auto else "", r, conf["connectivity"], m, stats["num_kept"], len(xyz),
+        100 * stats["kept_fraction"], stats["num_unlabelled_dropped"], stats["num_speck_voxels"],
     )  # fmt: skip
     return out

@@ -11,18 +11,26 @@ from lightsout.config import ConfigError
 from lightsout.mapping.prune import PruneError, prune_to_class_edges
 
 
-def brute_force_keep(xyz, cls, voxel, radius, connectivity):
+def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0):
+    """Per voxel, by dicts: majority class, support among the 26 neighbours, class transitions."""
     lab = cls != 255
-    keys = np.floor((xyz[lab] - xyz[lab].min(0)) / voxel).astype(int)
+    # voxel centres on the minimum corner: voxel k spans [k - 1/2, k + 1/2) voxels from it
+    keys = np.floor((xyz[lab] - xyz[lab].min(0)) / voxel + 0.5).astype(int)
     votes: dict[tuple, dict[int, int]] = {}
     for k, c in zip(map(tuple, keys), cls[lab], strict=True):
         votes.setdefault(k, {}).setdefault(int(c), 0)
         votes[k][int(c)] += 1
     vclass = {k: max(sorted(v), key=lambda c: v[c]) for k, v in votes.items()}
+    cube = [o for o in itertools.product((-1, 0, 1), repeat=3) if any(o)]
+    support = {
+        k: sum(vclass.get((k[0] + o[0], k[1] + o[1], k[2] + o[2])) == c for o in cube)
+        for k, c in vclass.items()
+    }
+    vclass = {k: c for k, c in vclass.items() if support[k] >= min_support}
     offs = [o for o in itertools.product(range(-radius, radius + 1), repeat=3) if any(o)]
     if connectivity == 6:
         offs = [o for o in offs if sum(x != 0 for x in o) == 1]
-    edge = {}
+    edge = {k: False for k in votes}
     for k, c in vclass.items():
         e = len(votes[k]) > 1
         for o in offs:
@@ -47,13 +55,19 @@ def cloud():
 
 
 class TestPrune:
-    @pytest.mark.parametrize("radius,conn", [(1, 26), (1, 6), (2, 26)])
-    def test_matches_brute_force(self, cloud, radius, conn):
+    @pytest.mark.parametrize(
+        "radius,conn,support", [(1, 26, 0), (1, 6, 0), (2, 26, 0), (1, 6, 2), (2, 26, 3)]
+    )
+    def test_matches_brute_force(self, cloud, radius, conn, support):
         xyz, cls = cloud
-        res = prune_to_class_edges(
-            xyz, cls, conf={"voxel_size_m": 1.0, "neighbourhood": radius, "connectivity": conn}
-        )
-        ref = brute_force_keep(xyz, cls, 1.0, radius, conn)
+        conf = {
+            "voxel_size_m": 1.0,
+            "neighbourhood": radius,
+            "connectivity": conn,
+            "min_support": support,
+        }
+        res = prune_to_class_edges(xyz, cls, conf=conf)
+        ref = brute_force_keep(xyz, cls, 1.0, radius, conn, support)
         np.testing.assert_array_equal(res.keep, ref)
         assert res.stats["num_kept"] == ref.sum()
         assert res.stats["kept_fraction"] == pytest.approx(ref.sum() / len(xyz))
@@ -66,6 +80,7 @@ class TestPrune:
         assert one.stats["num_kept"] == 0
         k1 = prune_to_class_edges(xyz, cls, conf={"neighbourhood": 1}).stats["num_kept"]
         k2 = prune_to_class_edges(xyz, cls, conf={"neighbourhood": 2}).stats["num_kept"]
+        assert k1 > 0
         assert k2 > k1
 
     def test_voxel_output(self, cloud):
@@ -87,3 +102,76 @@ class TestPrune:
             prune_to_class_edges(xyz, cls, conf={"connectivity": 8})
         with pytest.raises(ConfigError):
             prune_to_class_edges(xyz, cls, conf={"voxel": 1.0})
+        with pytest.raises(ConfigError, match="auto"):
+            prune_to_class_edges(xyz, cls, conf={"voxel_size_m": "big"})
+        with pytest.raises(PruneError, match="duplicated"):
+            prune_to_class_edges(np.zeros((5, 3)), np.full(5, 2, np.uint8))
+
+
+def grid(nx: int = 80, ny: int = 60, step: float = 0.5) -> np.ndarray:
+    """(nx * ny, 3) points of a flat grid, point (i, j) at (i * step, j * step, 0); i-major."""
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    return np.stack([i.ravel() * step, j.ravel() * step, np.zeros(i.size)], 1), i.ravel(), j.ravel()
+
+
+def on_diagonal(k: int, nx: int, ny: int) -> int:
+    """Number of grid cells (i, j), 0 <= i < nx, 0 <= j < ny, with i + j = k."""
+    return max(0, min(k, nx - 1) - max(0, k - ny + 1) + 1)
+
+
+class TestBoundaryAnalytic:
+    """Two classes split by one straight boundary on a 0.5 m grid: the kept fraction in closed form."""
+
+    def test_auto_voxel_is_the_spacing_and_keeps_one_voxel_each_side(self):
+        xyz, i, _ = grid()
+        cls = np.where(i < 40, 2, 3).astype(np.uint8)
+        for conn in (6, 26):
+            res = prune_to_class_edges(xyz, cls, conf={"connectivity": conn})
+            assert res.stats["voxel_size_m"] == pytest.approx(0.5) and res.stats["voxel_size_auto"]
+            # exactly the columns i = 39 and 40 (the default is 6-connected, support 2)
+            np.testing.assert_array_equal(res.keep, (i == 39) | (i == 40))
+            assert res.stats["kept_fraction"] == pytest.approx(2 / 80)
+            assert res.stats["num_speck_voxels"] == 0
+        wide = prune_to_class_edges(xyz, cls, conf={"neighbourhood": 2})
+        assert wide.stats["kept_fraction"] == pytest.approx(4 / 80)
+
+    @pytest.mark.parametrize("conn,band", [(6, (-1, 0)), (26, (-2, -1, 0, 1))])
+    def test_diagonal_boundary(self, conn, band):
+        nx, ny, c = 80, 60, 70
+        xyz, i, j = grid(nx, ny)
+        cls = np.where(i + j < c, 2, 3).astype(np.uint8)
+        res = prune_to_class_edges(xyz, cls, conf={"connectivity": conn})
+        # 6-connected: the cells with a face neighbour across, i + j in {c - 1, c};
+        # 26-connected: also the corner neighbours, i + j in {c - 2, ..., c + 1}. Counted away
+        # from the grid's border (where a 26-connected cell can lack its corner neighbour): the
+        # interior is an (nx - 2) x (ny - 2) grid shifted by (1, 1)
+        inner = (i > 0) & (i < nx - 1) & (j > 0) & (j < ny - 1)
+        expected = sum(on_diagonal(c + b - 2, nx - 2, ny - 2) for b in band)
+        assert (res.keep & inner).sum() == expected
+        assert set(np.unique(i[res.keep] + j[res.keep]) - c) == set(band)
+        if conn == 6:  # no border effect: every diagonal cell has its face neighbours
+            expected = sum(on_diagonal(c + b, nx, ny) for b in band)
+            assert res.stats["kept_fraction"] == pytest.approx(expected / (nx * ny))
+
+    def test_specks_make_no_edges(self):
+        xyz, i, j = grid()
+        cls = np.where(i < 40, 2, 3).astype(np.uint8)
+        speck = (i == 15) & (j == 30)  # one voxel of another class inside class 2
+        pair = (i == 60) & ((j == 10) | (j == 11))  # a two-voxel speck inside class 3
+        block = (i >= 20) & (i < 23) & (j >= 45) & (j < 48)  # a 3x3 region: real
+        cls[speck], cls[pair], cls[block] = 5, 6, 4
+        res = prune_to_class_edges(xyz, cls)
+        # the block's border cells (not its centre) and their face neighbours outside it
+        bi, bj = np.meshgrid(np.arange(20, 23), np.arange(45, 48), indexing="ij")
+        cells = {(a, b) for a, b in zip(bi.ravel(), bj.ravel(), strict=True)} - {(21, 46)}
+        for a, b in zip(bi.ravel(), bj.ravel(), strict=True):
+            for da, db in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                if not (20 <= a + da < 23 and 45 <= b + db < 48):
+                    cells.add((a + da, b + db))
+        ring = np.array([(a, b) in cells for a, b in zip(i, j, strict=True)])
+        np.testing.assert_array_equal(res.keep, (i == 39) | (i == 40) | ring)
+        assert res.stats["num_speck_voxels"] == 3
+        off = prune_to_class_edges(xyz, cls, conf={"min_support": 0})
+        # without the support test each speck keeps itself and its in-plane face neighbours:
+        # 1 + 4 for the single voxel, 2 + 6 for the pair
+        assert off.stats["num_kept"] == res.stats["num_kept"] + 5 + 8
