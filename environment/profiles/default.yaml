@@ -12,13 +12,13 @@ aggregate:
   external: {}  # e.g. {flair: /data/FLAIR1, uavid: /data/uavid, vdd: /data/vdd, semantic_drone: /data/sdd}
 teacher:
   preset: cpu
-  conf: {epochs: 10, samples_per_epoch: 600, model: {input_size: 128}}
+  conf: {epochs: 6, samples_per_epoch: 500, model: {input_size: 128}}
 align:
   conf: {}
   correspondences: ""  # a clicked-pairs CSV for real cameras; empty = automatic (twin)
 student:
   preset: cpu
-  conf: {epochs: 8, samples_per_epoch: 400, model: {input_size: 128}}
+  conf: {epochs: 5, samples_per_epoch: 400, model: {input_size: 128}}
 reconstruct:
   conf: {}
   dense_conf: {cell_m: 1.0}
@@ -40,6 +40,6 @@ track:
     # track.rrd: the fused and the closed-loop tracks (world/trajectory/{fused,closed_loop})
     write_rrd: true
     # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
-    yaw_study: {levels_deg: [0.0, 1.0, 2.0, 4.0], max_frames: 6}
+    yaw_study: {levels_deg: [0.0, 2.0, 4.0], max_frames: 3}
 evaluate:
   conf: {}
