@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--miss-camera-scale", type=float, default=0.25)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--profile", action="store_true", help="print the fast path's 20 costliest functions (CPU)"
+    )
 
 
 def _confusion(seed: int) -> np.ndarray:
@@ -135,8 +138,20 @@ def run(args: argparse.Namespace) -> int:
     if args.device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
     res_f, res_r = [], []
+    prof = None
+    if args.profile:
+        import cProfile
+
+        prof = cProfile.Profile(time.process_time)
+        prof.enable()
     for fr, _ in frames:
         res_f.append(fast.localize(fr))
+    if prof is not None:
+        import pstats
+
+        prof.disable()
+        print(f"fast path profile, CPU seconds over {len(frames)} frames:")  # noqa: T201
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(20)
     logger.info(
         "fast path: %d frames, median %.0f ms", len(res_f), np.median([r.time_ms for r in res_f])
     )
