@@ -57,7 +57,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "bench": (
         "lightsout.bench",
-        "benchmarks that print figures (localize, fusion, render, train, yaw, track)",
+        "benchmarks that print figures (localize, calibrate, fusion, render, train, yaw, track)",
     ),
 }
 

@@ -62,7 +62,7 @@ default_conf: dict = {
     "min_confidence": 0.0,
     "ambiguity": {"distance_m": 5.0, "margin": 0.1},
     "min_contrast": 0.0,  # weak-match gate on (median - min) / median of the first level; 0 = off
-    "temperature": 0.15,  # calibrated on twin-like synthetic frames (docs/localization.md)
+    "temperature": 0.28,  # lightsout bench calibrate (docs/localization.md, Confidence and status)
     "max_std_m": 5.0,
     "subgrid": True,
     "final_level": "climb",
