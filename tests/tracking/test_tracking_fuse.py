@@ -114,6 +114,12 @@ class TestConsistency:
         # reference: an honest 2-D estimator has E[NEES] = 2 (chi-square, 2 dof); the window is
         # left by the miscalibrated filters below (over: > 10, under: < 1)
         assert 1.0 < res["nees_mean"] < 3.0
+        # the window is tight enough to matter: the same fixes claiming half their true sigma
+        # (a factor-2 covariance error, far milder than the filters below) already leave it
+        halved = simulate_fixes(
+            truth, np.random.default_rng(10), sigma_m=1.5, claimed_sigma_m=0.75, outlier_rate=0.0
+        )
+        assert consistency(fuse(halved, prior), truth)["nees_mean"] > 3.0
 
     def test_overconfident_fixes_are_caught(self, matched):
         """Fixes claiming 0.1 m sigma with 3 m errors."""
