@@ -17,27 +17,21 @@ import json
 import logging
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..flight import read_flight
-from ..localization.localize import frame_inputs, load_confusion
-from ..localization.search import Localizer
-from ..semantic_map import read_map
+from ..localization.localize import frame_inputs
 from ..tracking.closed_loop import fixes_table, open_loop, run_closed_loop
 from ..tracking.fuse import fuse
 from ..tracking.metrics import error_summary, position_errors
+from .flight_inputs import add_flight_arguments, load_flight_and_localizer
 
 logger = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--flight", type=Path, required=True, help="night flight folder")
-    parser.add_argument("--map", type=Path, required=True, help="semantic map folder")
-    parser.add_argument("--labels", type=Path, default=None, help="class maps (default: truth)")
-    parser.add_argument("--confusion", type=Path, default=None, help="confusion.json")
+    add_flight_arguments(parser)
     parser.add_argument("--extra-drift-per-m", type=float, default=0.2, help="added prior drift")
     parser.add_argument("--drift-dir", type=float, nargs=2, default=[0.8, 0.6])
     parser.add_argument("--radius-m", type=float, default=30.0, help="open-loop radius")
@@ -48,9 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    flight = read_flight(args.flight)
-    if flight.truth is None:
-        raise SystemExit(f"{args.flight}: this benchmark needs the flight's truth")
+    flight, loc = load_flight_and_localizer(args, "this benchmark")
     truth = flight.truth.astype({"frame_id": str})
     prior = flight.frames.astype({"frame_id": str}).copy()
     pxy = prior[["x_m", "y_m"]].to_numpy(float)
@@ -59,7 +51,6 @@ def run(args: argparse.Namespace) -> int:
     u = u / np.linalg.norm(u)
     pxy = pxy + args.extra_drift_per_m * along[:, None] * u
     prior["x_m"], prior["y_m"] = pxy[:, 0], pxy[:, 1]
-    loc = Localizer(read_map(args.map), load_confusion(args.confusion), {})
     frames = [
         replace(f, prior_xy=pxy[k].copy())
         for k, f in enumerate(frame_inputs(flight, "thermal", args.labels))

@@ -19,20 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..flight import read_flight
-from ..localization.localize import frame_inputs, load_confusion
-from ..localization.search import Localizer
-from ..semantic_map import read_map
+from ..localization.localize import frame_inputs
 from ..tracking.yaw import yaw_injection_study
+from .flight_inputs import add_flight_arguments, load_flight_and_localizer
 
 logger = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--flight", type=Path, required=True, help="night flight folder")
-    parser.add_argument("--map", type=Path, required=True, help="semantic map folder")
-    parser.add_argument("--labels", type=Path, default=None, help="class maps (default: truth)")
-    parser.add_argument("--confusion", type=Path, default=None, help="confusion.json")
+    add_flight_arguments(parser)
     parser.add_argument("--levels", type=float, nargs="+", default=[0.0, 1.0, 2.0, 4.0])
     parser.add_argument("--max-frames", type=int, default=0, help="0 = every frame")
     parser.add_argument(
@@ -45,10 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    flight = read_flight(args.flight)
-    if flight.truth is None:
-        raise SystemExit(f"{args.flight}: the yaw benchmark needs the flight's truth")
-    loc = Localizer(read_map(args.map), load_confusion(args.confusion), {})
+    flight, loc = load_flight_and_localizer(args, "the yaw benchmark")
     frames = frame_inputs(flight, "thermal", args.labels)
     if args.max_frames:
         frames = frames[: args.max_frames]
