@@ -11,14 +11,14 @@ aggregate:
   conf: {tile_size: 256}
   external: {}  # e.g. {flair: /data/FLAIR1, uavid: /data/uavid, vdd: /data/vdd, semantic_drone: /data/sdd}
 teacher:
-  preset: cpu
-  conf: {epochs: 6, samples_per_epoch: 500, model: {input_size: 128}}
+  preset: cpu  # mobilenet_v2 DeepLabV3+, cosine schedule from lr 3e-3 (about 8 min on 2 cores)
+  conf: {epochs: 12, samples_per_epoch: 1000, model: {input_size: 128}}
 align:
   conf: {}
   correspondences: ""  # a clicked-pairs CSV for real cameras; empty = automatic (twin)
 student:
-  preset: cpu
-  conf: {epochs: 5, samples_per_epoch: 400, model: {input_size: 128}}
+  preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
+  conf: {epochs: 12, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
   conf: {}
   dense_conf: {cell_m: 1.0}

@@ -51,6 +51,10 @@ ID = {c.name: c.id for c in CLASSES}
 
 ANIMAL, BUILDING, IMPERVIOUS, PERVIOUS, TREE, LOW_VEGETATION, WATER, VEHICLE = range(NUM_CLASSES)
 
+#: The classes the paper's Table III lists and averages: all but Animal, which it defines but does
+#: not report (its share of pixels is too small to score). Segmentation means follow it.
+TABLE_III_CLASSES: tuple[str, ...] = tuple(n for n in CLASS_NAMES if n != "animal")
+
 
 def palette() -> np.ndarray:
     """(256, 3) uint8 colour table indexed by class id; ids without a class (and IGNORE) are black."""

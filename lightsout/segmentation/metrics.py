@@ -2,9 +2,12 @@
 
 ``confusion_matrix`` counts M[y, k] = #pixels with true class y predicted as k (ignore excluded).
 From it, per class: precision = M[k,k] / sum_y M[y,k], recall = M[k,k] / sum_k M[y,k],
-F1 = 2PR / (P + R), IoU = M[k,k] / (row + column - M[k,k]). Averages are macro means over the
-classes that occur in the truth (support > 0), as Table III averages only the classes present
-(its Animal class has no pixels). ``row_normalized`` gives C[y, k] = P(predicted k | true y).
+F1 = 2PR / (P + R), IoU = M[k,k] / (row + column - M[k,k]). ``mean`` is the macro mean over the
+classes Table III averages (``taxonomy.TABLE_III_CLASSES``: all but Animal, which the paper
+defines but does not score) that occur in the truth (support > 0); ``mean_all`` also counts Animal
+where it occurs. The twin's rare animals cover a few dozen pixels of a validation set, so their IoU
+is noise that would move an 8-class mean by up to 12 points. ``row_normalized`` gives
+C[y, k] = P(predicted k | true y).
 """
 
 from __future__ import annotations
@@ -53,16 +56,21 @@ def confusion_matrix(
     )
 
 
-def scores(cm: np.ndarray, class_names: tuple[str, ...] = tx.CLASS_NAMES) -> dict:
+def scores(
+    cm: np.ndarray,
+    class_names: tuple[str, ...] = tx.CLASS_NAMES,
+    averaged: tuple[str, ...] = tx.TABLE_III_CLASSES,
+) -> dict:
     """Per-class precision, recall, F1 and IoU (fractions) and their macro averages.
 
     Args:
         cm: (K, K) confusion counts from ``confusion_matrix``.
+        averaged: the classes ``mean`` averages (those of them with truth); default Table III's.
 
     Returns:
         ``{"per_class": {name: {precision, recall, f1, iou, support, predicted}}, "mean": {...},
-        "pixel_accuracy": float, "classes_averaged": [names]}``; a class without predictions has
-        precision NaN (written as null), one without truth is left out of the means.
+        "mean_all": {...}, "pixel_accuracy": float, "classes_averaged": [names]}``; a class without
+        predictions has precision NaN (written as null), one without truth is left out of the means.
     """
     cm = np.asarray(cm, np.float64)
     tp = np.diag(cm)
@@ -74,7 +82,8 @@ def scores(cm: np.ndarray, class_names: tuple[str, ...] = tx.CLASS_NAMES) -> dic
         f1 = np.where(np.isnan(prec) | np.isnan(rec), np.where(support > 0, 0.0, np.nan), f1)
         union = support + predicted - tp
         iou = np.where(union > 0, tp / union, np.nan)
-    present = support > 0
+    present_any = support > 0
+    present = present_any & np.isin(np.array(class_names), np.array(averaged))
     per_class = {
         n: {
             "precision": _f(prec[k]),
@@ -86,17 +95,23 @@ def scores(cm: np.ndarray, class_names: tuple[str, ...] = tx.CLASS_NAMES) -> dic
         }
         for k, n in enumerate(class_names)
     }
-    p_mean = np.nan_to_num(prec[present], nan=0.0)  # a present class never predicted scores 0
-    mean = {
-        "precision": _f(p_mean.mean()) if present.any() else None,
-        "recall": _f(rec[present].mean()) if present.any() else None,
-        "f1": _f(f1[present].mean()) if present.any() else None,
-        "iou": _f(iou[present].mean()) if present.any() else None,
-    }
+
+    def macro(sel: np.ndarray) -> dict:
+        if not sel.any():
+            return {"precision": None, "recall": None, "f1": None, "iou": None}
+        p_mean = np.nan_to_num(prec[sel], nan=0.0)  # a present class never predicted scores 0
+        return {
+            "precision": _f(p_mean.mean()),
+            "recall": _f(rec[sel].mean()),
+            "f1": _f(f1[sel].mean()),
+            "iou": _f(iou[sel].mean()),
+        }
+
     total = cm.sum()
     return {
         "per_class": per_class,
-        "mean": mean,
+        "mean": macro(present),
+        "mean_all": macro(present_any),
         "pixel_accuracy": _f(tp.sum() / total) if total else None,
         "classes_averaged": [n for k, n in enumerate(class_names) if present[k]],
         "pixels": int(total),
@@ -131,7 +146,10 @@ def format_table(result: dict, title: str = "") -> str:
     m = result["mean"]
     pct = lambda v: "   n/a" if v is None else f"{100 * v:6.1f}"  # noqa: E731
     lines.append(
-        f"{'average':<16} {pct(m['precision'])} {pct(m['recall'])} {pct(m['f1'])} {pct(m['iou'])}"
+        f"{'average*':<16} {pct(m['precision'])} {pct(m['recall'])} {pct(m['f1'])} {pct(m['iou'])}"
+    )
+    lines.append(
+        "* over the classes Table III averages that occur: " + ", ".join(result["classes_averaged"])
     )
     return "\n".join(lines)
 

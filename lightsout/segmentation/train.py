@@ -20,7 +20,9 @@ validation confusion matrices are summed over ranks, and rank 0 writes the files
 Config keys (``default_conf``): ``model`` (see ``models``), ``epochs``, ``batch_size``, ``lr``,
 ``weight_decay``, ``bn_momentum`` (BatchNorm running-stat momentum; null = cumulative average,
 which suits very short runs), ``class_weighting`` (``inverse_sqrt`` of the train pixel frequency, or ``none``),
-``max_class_weight``, ``augment`` (random flips/rot90 and gain/offset jitter), ``weighted_sampling``
+``max_class_weight``, ``lr_schedule`` (``constant``, or ``cosine``: linear warm-up over
+``warmup_fraction`` of all steps, then cosine decay to zero at the last step of ``epochs``; growing
+``epochs`` on resume stretches the remaining schedule), ``augment`` (random flips/rot90 and gain/offset jitter), ``weighted_sampling``
 (use the manifest's inverse-size weights), ``samples_per_epoch`` (0 = sum of weights),
 ``max_val_tiles`` (0 = all), ``precision``, ``device`` (``auto``/``cpu``/``cuda``), ``num_workers``, ``num_threads`` (torch CPU threads; 0 =
 torch's default),
@@ -55,6 +57,8 @@ default_conf = {
     "batch_size": 8,
     "lr": 5e-4,
     "weight_decay": 0.0,
+    "lr_schedule": "constant",
+    "warmup_fraction": 0.05,
     "bn_momentum": 0.1,
     "class_weighting": "inverse_sqrt",
     "max_class_weight": 10.0,
@@ -72,8 +76,22 @@ default_conf = {
 #: presets: model preset + training defaults
 confs = {
     "paper": {"model": models.confs["mit_b5"], "batch_size": 8, "lr": 1e-4, "epochs": 50},
-    "cpu": {"model": models.confs["mobilenet_v2"], "batch_size": 8, "lr": 1e-3, "epochs": 10},
-    "cpu_mit": {"model": models.confs["mit_b0"], "batch_size": 8, "lr": 1e-3, "epochs": 10},
+    # from scratch on a CPU budget of minutes: a cosine schedule from a high peak (measured runs in
+    # docs/segmentation.md, "Training budget on the CPU")
+    "cpu": {
+        "model": models.confs["mobilenet_v2"],
+        "batch_size": 8,
+        "lr": 3e-3,
+        "lr_schedule": "cosine",
+        "epochs": 10,
+    },
+    "cpu_mit": {
+        "model": models.confs["mit_b0"],
+        "batch_size": 8,
+        "lr": 3e-3,
+        "lr_schedule": "cosine",
+        "epochs": 10,
+    },
 }
 
 
@@ -91,7 +109,7 @@ class TileDataset(torch.utils.data.Dataset):
     """Tiles of one split of an aggregated/aligned folder.
 
     Items: ``(image (C, S, S) uint8, labels (S, S) int64)``; training items are random crops of
-    side ``input_size`` with flips/rot90 (seeded by ``(seed, epoch, index)``), val items the whole
+    side ``input_size`` with flips/rot90 (seeded by ``(seed, epoch, draw)``), val items the whole
     tile, padded (ignore) to a multiple of 16.
     """
 
@@ -131,10 +149,13 @@ class TileDataset(torch.utils.data.Dataset):
             img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         return img, lab
 
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def __getitem__(self, key: int | tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``key``: a tile index, or ``(draw, tile)`` from ``ShardedWeightedSampler`` (the crop and
+        augmentation of a training item are seeded by ``(seed, epoch, draw)``)."""
+        draw, i = key if isinstance(key, tuple) else (key, key)
         img, lab = self.read(i)
         if self.split == "train":
-            rng = np.random.default_rng((self.seed, self.epoch, i))
+            rng = np.random.default_rng((self.seed, self.epoch, draw))
             img, lab = _random_crop(img, lab, self.size, rng)
             if self.augment:
                 img, lab = _augment(img, lab, rng)
@@ -201,7 +222,12 @@ def class_weights(ds: TileDataset, how: str, max_weight: float) -> torch.Tensor:
 
 
 class ShardedWeightedSampler(torch.utils.data.Sampler):
-    """A seeded weighted sample with replacement, sharded over DDP ranks (rank::world)."""
+    """A seeded weighted sample with replacement, sharded over DDP ranks (rank::world).
+
+    Yields ``(draw, tile)`` pairs: ``draw`` is the position in the epoch's whole sample, so that a
+    tile drawn twice gets two different random crops and augmentations (``TileDataset`` seeds them
+    by draw), the same on any number of ranks.
+    """
 
     def __init__(
         self, weights: np.ndarray, num_samples: int, seed: int, rank: int = 0, world: int = 1
@@ -216,11 +242,29 @@ class ShardedWeightedSampler(torch.utils.data.Sampler):
         g = torch.Generator().manual_seed(self.seed * 1000003 + self.epoch)
         if self.w.numel() == 0:
             return iter([])
-        idx = torch.multinomial(self.w, self.n, replacement=True, generator=g)
-        return iter(idx[self.rank :: self.world].tolist())
+        idx = torch.multinomial(self.w, self.n, replacement=True, generator=g).tolist()
+        return iter(list(enumerate(idx))[self.rank :: self.world])
 
     def __len__(self) -> int:
         return len(range(self.rank, self.n, self.world))
+
+
+def lr_factor(schedule: str, step: int, total: int, warmup_fraction: float) -> float:
+    """Multiplier of the base learning rate at optimiser step ``step`` (0-based) of ``total``.
+
+    ``constant``: 1. ``cosine``: ``(step + 1) / warmup`` during the first ``warmup`` =
+    ``ceil(warmup_fraction * total)`` steps, then ``0.5 (1 + cos(pi p))`` with ``p`` going from 0 at
+    the end of the warm-up to 1 at the last step.
+    """
+    if schedule == "constant":
+        return 1.0
+    if schedule != "cosine":
+        raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {schedule!r}")
+    warmup = max(1, math.ceil(warmup_fraction * total))
+    if step < warmup:
+        return (step + 1) / warmup
+    p = min(1.0, (step - warmup) / max(1, total - 1 - warmup))
+    return 0.5 * (1.0 + math.cos(math.pi * p))
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -409,6 +453,9 @@ def main(
             model, device_ids=[local_rank] if device.type == "cuda" else None
         )
     cw_d = cw.to(device)
+    lr_factor(conf["lr_schedule"], 0, 1, conf["warmup_fraction"])  # an unknown schedule fails here
+    steps_per_epoch = len(train_loader)
+    total_steps = steps_per_epoch * conf["epochs"]
 
     for epoch in range(start, conf["epochs"]):
         sampler.set_epoch(epoch)
@@ -425,7 +472,12 @@ def main(
             disable=rank != 0,
             leave=False,
         )
-        for x, y in bar:
+        for i, (x, y) in enumerate(bar):
+            step = epoch * steps_per_epoch + i
+            for group in opt.param_groups:
+                group["lr"] = conf["lr"] * lr_factor(
+                    conf["lr_schedule"], step, total_steps, conf["warmup_fraction"]
+                )
             x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
             with _autocast(conf, device):
                 logits = net(models.normalize(x))

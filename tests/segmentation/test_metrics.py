@@ -66,6 +66,17 @@ class TestScores:
         s = metrics.scores(metrics.confusion_matrix(t, t))
         assert s["mean"] == {"precision": 1.0, "recall": 1.0, "f1": 1.0, "iou": 1.0}
 
+    def test_animal_reported_but_not_averaged(self):
+        # Table III averages seven classes; a rare Animal with IoU 0 would pull an 8-class mean down
+        truth = np.array([0, 1, 1, 2, 2])
+        pred = np.array([1, 1, 1, 2, 2])
+        s = metrics.scores(metrics.confusion_matrix(truth, pred))
+        assert s["per_class"]["animal"]["iou"] == 0.0 and s["per_class"]["animal"]["support"] == 1
+        assert s["classes_averaged"] == ["building", "impervious"]
+        assert s["mean"]["iou"] == pytest.approx((2 / 3 + 1.0) / 2)
+        assert s["mean_all"]["iou"] == pytest.approx((0.0 + 2 / 3 + 1.0) / 3)
+        assert "animal" not in metrics.format_table(s).splitlines()[-1]
+
     def test_present_class_never_predicted_counts_zero(self):
         s = metrics.scores(metrics.confusion_matrix(np.array([1, 6]), np.array([1, 1])))
         assert (

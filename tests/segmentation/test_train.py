@@ -97,6 +97,30 @@ class TestTrain:
         for k in a:
             torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
 
+    def test_cosine_resume_matches_straight_run(self, data, tmp_path):
+        # the schedule is a function of the global step, so an interrupted run picks it up exactly
+        _, _, agg = data
+        conf = dict(TINY, epochs=2, samples_per_epoch=8, lr_schedule="cosine")
+        train.main(dict(conf, epochs=1), agg, tmp_path / "a")
+        train.main(conf, agg, tmp_path / "a")
+        train.main(conf, agg, tmp_path / "b")
+        a = torch.load(tmp_path / "a/last.pt", weights_only=True)["model"]
+        b = torch.load(tmp_path / "b/last.pt", weights_only=True)["model"]
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
+
+    def test_lr_factor(self):
+        total, frac = 100, 0.05
+        f = [train.lr_factor("cosine", s, total, frac) for s in range(total)]
+        assert f[0] == pytest.approx(1 / 5) and f[4] == pytest.approx(1.0)  # linear warm-up
+        assert all(a >= b for a, b in zip(f[4:-1], f[5:], strict=True))  # then never increases
+        assert f[-1] == pytest.approx(0.0, abs=1e-12)
+        mid = 4 + (total - 1 - 5) // 2 + 1  # p = 0.5 half-way through the decay
+        assert f[mid] == pytest.approx(0.5, abs=0.02)
+        assert train.lr_factor("constant", 57, total, frac) == 1.0
+        with pytest.raises(ValueError, match="lr_schedule"):
+            train.lr_factor("linear", 0, total, frac)
+
     def test_refuses_changed_config(self, trained, data):
         _, _, agg = data
         with pytest.raises(ConfigError, match="refusing to resume"):
@@ -111,7 +135,15 @@ class TestTrain:
         whole = list(train.ShardedWeightedSampler(w, 12, seed=3))
         parts = [list(train.ShardedWeightedSampler(w, 12, seed=3, rank=r, world=2)) for r in (0, 1)]
         assert sorted(parts[0] + parts[1]) == sorted(whole) and len(parts[0]) == 6
-        assert np.bincount(whole, minlength=3)[1] > 6  # weight 8 dominates
+        assert [d for d, _ in whole] == list(range(12))  # draws are numbered across ranks
+        assert np.bincount([t for _, t in whole], minlength=3)[1] > 6  # weight 8 dominates
+
+    def test_repeated_tile_gets_new_crops(self, data):
+        # a tile drawn twice in one epoch must not be the same crop twice (the draw seeds it)
+        ds = train.TileDataset(data[2], "train", 3, 32, True)
+        crops = [ds[(d, 0)][0] for d in range(6)]
+        assert len({c.numpy().tobytes() for c in crops}) >= 5
+        assert torch.equal(ds[(3, 0)][0], crops[3])  # and each draw is reproducible
 
     def test_class_weights_inverse_sqrt(self, data):
         ds = train.TileDataset(data[2], "train", 3, 64, False)
