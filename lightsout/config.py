@@ -11,8 +11,11 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from typing import Any
+
+import numpy as np
 
 
 class ConfigError(ValueError):
@@ -59,3 +62,17 @@ def merge_conf(
 def conf_digest(conf: Mapping[str, Any]) -> str:
     """A stable hash of a configuration, used to refuse resuming with a changed config."""
     return hashlib.sha256(json.dumps(conf, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def jsonable(o: Any) -> Any:
+    """``o`` made strict-JSON safe for metrics files: mapping keys as strings, tuples as lists,
+    NumPy scalars as Python numbers, and NaN or infinite floats as ``None`` (JSON has no NaN)."""
+    if isinstance(o, Mapping):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [jsonable(v) for v in o]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

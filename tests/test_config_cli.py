@@ -39,3 +39,21 @@ class TestCli:
     def test_twin_unknown_preset_names_itself(self, tmp_path):
         with pytest.raises(ConfigError, match="harbour"):
             main(["twin", "--preset", "harbour", "--scale", "tiny", "--out", str(tmp_path / "s")])
+
+
+def test_jsonable_makes_strict_json():
+    import json
+    import math
+
+    import numpy as np
+
+    from lightsout.config import jsonable
+
+    o = {
+        1: (np.float32(0.5), float("nan")),
+        "x": [np.int64(3), np.float64("inf"), {"y": -math.inf}],
+    }
+    out = jsonable(o)
+    assert out == {"1": [0.5, None], "x": [3, None, {"y": None}]}
+    assert type(out["x"][0]) is int
+    json.dumps(out, allow_nan=False)  # raises on any NaN or infinity left

@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--miss-camera-scale", type=float, default=0.25)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--conf", action="append", default=[], metavar="KEY=VALUE",
+                        help="override of the fast path's localize config (dotted keys, YAML values, "
+                             "e.g. splat_tol=0.5); the reference keeps the defaults; repeatable")  # fmt: skip
     parser.add_argument(
         "--profile", action="store_true", help="print the fast path's 20 costliest functions (CPU)"
     )
@@ -132,7 +135,12 @@ def run(args: argparse.Namespace) -> int:
     )
     C = _confusion(args.seed)
     base = {"search_radius_m": args.radius_m, "loss": {"matching": args.matching}}
-    fast = Localizer(smap, C, {**base, "device": args.device})
+    from ..config import merge_conf
+    from ..localization.cli import parse_overrides
+    from ..localization.search import default_conf
+
+    fast_conf = merge_conf(default_conf, {**base, "device": args.device}, "localize")
+    fast = Localizer(smap, C, merge_conf(fast_conf, parse_overrides(args.conf), "localize"))
     ref = Localizer(smap, C, {**base, "backend": "reference"})
     fast.localize(frames[0][0])  # warm-up (imports, allocator)
     if args.device.startswith("cuda"):
@@ -193,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "device": args.device,
         "torch_threads_fast_path": fast.conf["torch_threads"],
+        "fast_conf_overrides": parse_overrides(args.conf),
         "hardware": _hardware(args.device),
     }
     if args.device.startswith("cuda") and torch.cuda.is_available():

@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ..config import merge_conf  # noqa: E402
+from ..config import jsonable, merge_conf  # noqa: E402
 from ..flight import Flight  # noqa: E402
 from ..semantic_map import SemanticMap  # noqa: E402
 from ..taxonomy import CLASSES, colorize, palette  # noqa: E402
@@ -669,18 +669,8 @@ def main(
     figs = sorted(p.name for p in (out / "plots").glob("*.png") if p.name not in embedded)
     lines += ["## Figures", ""] + [f"![{f}](plots/{f})" for f in figs] + [""]
     (out / "report.md").write_text("\n".join(lines))
-    (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1, sort_keys=True) + "\n")
+    (out / "metrics.json").write_text(
+        json.dumps(jsonable(metrics), indent=1, sort_keys=True) + "\n"
+    )
     logger.info("report: wrote %s", out / "report.md")
     return out
-
-
-def _clean(o):
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.generic):
-        o = o.item()
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o

@@ -116,6 +116,43 @@ def _load_encoder_weights(model: torch.nn.Module, path: Path, in_channels: int) 
     )
 
 
+def init_from_checkpoint(model: torch.nn.Module, path: str | Path, in_channels: int) -> None:
+    """Initialise ``model`` from a lightsout checkpoint of the same architecture (e.g. the student
+    from the RGB teacher): the RGB filters of the first convolution are summed into one channel for
+    a one-channel model, as for ImageNet weights; every other tensor must match in name and shape.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: not a lightsout checkpoint, or another architecture (names the first mismatch).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"train.init_checkpoint: {path} does not exist")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ckpt, dict) or "model" not in ckpt:
+        raise ValueError(
+            f"train.init_checkpoint: {path} is not a lightsout checkpoint (no 'model')"
+        )
+    state, own = dict(ckpt["model"]), model.state_dict()
+    for k, v in state.items():
+        if (
+            k in own
+            and in_channels == 1
+            and v.ndim == 4
+            and v.shape[1] == 3
+            and own[k].shape[1] == 1
+        ):
+            state[k] = v.sum(1, keepdim=True)
+    bad = sorted(set(own) ^ set(state)) or [k for k in own if own[k].shape != state[k].shape]
+    if bad:
+        raise ValueError(
+            f"train.init_checkpoint: {path} is another architecture than {ckpt.get('conf', {}).get('model')!r}"
+            f" expects here (first mismatch: {bad[0]})"
+        )
+    model.load_state_dict(state)
+    logger.info("model: initialised from checkpoint %s", path)
+
+
 def normalize(images: torch.Tensor) -> torch.Tensor:
     """(B, C, H, W) uint8 or [0, 1] float -> normalised float (ImageNet stats for C=3)."""
     x = images.float()

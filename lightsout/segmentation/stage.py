@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from ..config import jsonable
 from ..recording import record_training
 from . import align, evaluate, train
 
@@ -93,7 +94,7 @@ def train_and_evaluate(
         samples,
     )
     summary = {k: v for k, v in metrics.items()}
-    (out / "metrics.json").write_text(json.dumps(_strip(summary), indent=1) + "\n")
+    (out / "metrics.json").write_text(json.dumps(jsonable(summary), indent=1) + "\n")
     logger.info(
         "%s: %s",
         "student" if student else "teacher",
@@ -170,16 +171,6 @@ def _samples(
                 }
             )
     return out
-
-
-def _strip(o):
-    if isinstance(o, dict):
-        return {k: _strip(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_strip(v) for v in o]
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def align_flights(

@@ -24,7 +24,11 @@ which suits very short runs), ``class_weighting`` (``inverse_sqrt`` of the train
 ``warmup_fraction`` of all steps, then cosine decay to zero at the last step of ``epochs``; growing
 ``epochs`` on resume stretches the remaining schedule), ``augment`` (random flips/rot90 and gain/offset jitter), ``weighted_sampling``
 (use the manifest's inverse-size weights), ``samples_per_epoch`` (0 = sum of weights),
-``max_val_tiles`` (0 = all), ``precision``, ``device`` (``auto``/``cpu``/``cuda``), ``num_workers``, ``num_threads`` (torch CPU threads; 0 =
+``max_val_tiles`` (0 = all), ``label_column`` (the manifest column trained and validated on:
+``label``, or ``truth`` in an aligned folder to train the student on true labels, an upper bound
+for what its pseudo-labels allow), ``init_checkpoint`` (a lightsout checkpoint of the same
+architecture to start from, e.g. the student from the teacher; null = from scratch or
+``model.encoder_weights_path``), ``precision``, ``device`` (``auto``/``cpu``/``cuda``), ``num_workers``, ``num_threads`` (torch CPU threads; 0 =
 torch's default),
 ``seed``.
 """
@@ -66,6 +70,8 @@ default_conf = {
     "weighted_sampling": True,
     "samples_per_epoch": 0,
     "max_val_tiles": 0,
+    "label_column": "label",
+    "init_checkpoint": None,
     "precision": "auto",
     "device": "auto",
     "num_workers": 0,
@@ -122,9 +128,16 @@ class TileDataset(torch.utils.data.Dataset):
         augment: bool,
         seed: int = 0,
         max_tiles: int = 0,
+        label_column: str = "label",
     ):
         self.root = Path(data_dir)
         man = read_manifest(self.root)
+        if label_column not in man.columns:
+            raise ConfigError(
+                f"{self.root / 'manifest.csv'}: no column {label_column!r} for train.label_column "
+                f"(columns: {list(man.columns)})"
+            )
+        self.label_column = label_column
         self.table = man[man.split == split].reset_index(drop=True)
         if max_tiles:
             self.table = self.table.iloc[:max_tiles]
@@ -140,10 +153,11 @@ class TileDataset(torch.utils.data.Dataset):
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         row = self.table.iloc[i]
         img = cv2.imread(str(self.root / row.image), cv2.IMREAD_UNCHANGED)
-        lab = cv2.imread(str(self.root / row.label), cv2.IMREAD_UNCHANGED)
+        label = row[self.label_column]
+        lab = cv2.imread(str(self.root / label), cv2.IMREAD_UNCHANGED)
         if img is None or lab is None:
             raise OSError(
-                f"{self.root / 'manifest.csv'}: cannot read tile {row.tile_id} ({row.image}, {row.label})"
+                f"{self.root / 'manifest.csv'}: cannot read tile {row.tile_id} ({row.image}, {label})"
             )
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -382,7 +396,13 @@ def main(
     torch.manual_seed(conf["seed"])
     mc = conf["model"]
     train_ds = TileDataset(
-        data_dir, "train", mc["in_channels"], mc["input_size"], conf["augment"], conf["seed"]
+        data_dir,
+        "train",
+        mc["in_channels"],
+        mc["input_size"],
+        conf["augment"],
+        conf["seed"],
+        label_column=conf["label_column"],
     )
     val_ds = TileDataset(
         data_dir,
@@ -392,6 +412,7 @@ def main(
         False,
         conf["seed"],
         conf["max_val_tiles"],
+        conf["label_column"],
     )
     if len(train_ds) == 0 or len(val_ds) == 0:
         raise ValueError(
@@ -416,7 +437,10 @@ def main(
         torch.utils.data.Subset(val_ds, val_idx), 1, num_workers=conf["num_workers"]
     )
 
-    model = models.build_model(mc).to(device)
+    model = models.build_model(mc, quiet=bool(conf["init_checkpoint"]))
+    if conf["init_checkpoint"] and state is None:
+        models.init_from_checkpoint(model, conf["init_checkpoint"], mc["in_channels"])
+    model = model.to(device)
     for mod in model.modules():
         if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
             mod.momentum = conf["bn_momentum"]  # null = cumulative average (short runs, tests)

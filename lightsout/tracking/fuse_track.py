@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..config import merge_conf
+from ..config import jsonable, merge_conf
 from ..flight import read_flight
 from . import closed_loop as cl
 from .filter import default_conf as filter_default_conf
@@ -67,18 +67,6 @@ confs: dict[str, dict[str, Any]] = {
     "position": {},
     "vio_bias": {"filter": {"vio_bias_states": True}},
 }
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def read_fixes(path: Path) -> pd.DataFrame:
@@ -187,7 +175,7 @@ def main(
     fused.to_csv(tmp / "fused.csv", index=False, float_format="%.6f")
     if comparison is not None:
         comparison.to_csv(tmp / "comparison.csv", index=False, float_format="%.4f")
-    (tmp / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2, sort_keys=True))
+    (tmp / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2, sort_keys=True))
     if closed is not None:
         closed.to_csv(tmp / "closed_loop.csv", index=False, float_format="%.6f")
     if yaw_summary is not None:
@@ -207,6 +195,7 @@ def main(
                 cl.fixes_table(closed),
                 truth,
                 title=f"{flight.name}: closed loop (search centred on the filter)",
+                track_label="closed loop",
             )
     if conf["write_rrd"]:
         from ..recording import open_recording

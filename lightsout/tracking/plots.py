@@ -67,6 +67,7 @@ def plot_trajectory(
     title: str = "",
     ellipse_every: int = 10,
     n_sigma: float = 2.0,
+    track_label: str = "fused",
 ) -> Path:
     """Write a top-down PNG: truth, drift-only prior, fixes by decision, fused track and ellipses.
 
@@ -77,6 +78,7 @@ def plot_trajectory(
         title: figure title.
         ellipse_every: draw the covariance ellipse of every n-th frame (0 = none).
         n_sigma: ellipse size.
+        track_label: legend name of the track (e.g. "closed loop").
 
     Returns:
         ``path``.
@@ -102,7 +104,7 @@ def plot_trajectory(
                 ax.scatter(
                     fx.x_m[m], fx.y_m[m], s=8, color=colour, label=f"fix {name} ({int(m.sum())})"
                 )
-    ax.plot(fused.x_m, fused.y_m, "-", color="tab:blue", lw=1.5, label="fused")
+    ax.plot(fused.x_m, fused.y_m, "-", color="tab:blue", lw=1.5, label=track_label)
     dr = fused.track_status == "dead_reckoning"
     if dr.any():
         ax.scatter(
@@ -116,7 +118,7 @@ def plot_trajectory(
     ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title(title or f"fused track ({n_sigma:g}-sigma ellipses)")
+    ax.set_title(title or f"{track_label} track ({n_sigma:g}-sigma ellipses)")
     ax.legend(loc="best", fontsize=7)
     ax.grid(True, lw=0.3)
     path = Path(path)

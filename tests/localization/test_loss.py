@@ -41,6 +41,22 @@ class TestHuber:
         expected = np.array([0.0, 0.5, 2.0, 2 * (3 - 1), 2 * (5 - 1), 2 * (5 - 1), 2 * (5 - 1)])
         np.testing.assert_allclose(huber_clamped(d, 2.0, 5.0), expected)
 
+    def test_matches_two_branch_definition(self):
+        # the branch-free form against the textbook piecewise Huber, float32 like the cost images
+        d = np.random.default_rng(0).uniform(0, 7, 10_000).astype(np.float32)
+        for delta, clamp in ((2.0, 5.0), (1.0, 3.0), (4.0, 10.0), (0.5, 0.25)):
+            c = np.minimum(d.astype(np.float64), clamp)
+            ref = np.where(c <= delta, 0.5 * c * c, delta * (c - 0.5 * delta))
+            out = huber_clamped(d, delta, clamp)
+            assert out.dtype == np.float32
+            np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
+
+    def test_zero_delta_is_plain_l1(self):
+        d = np.array([0.0, 0.5, 3.0, 7.0, np.inf])
+        np.testing.assert_allclose(huber_clamped(d, 0.0, 5.0), [0.0, 0.5, 3.0, 5.0, 5.0])
+        with pytest.raises(ValueError, match="huber_delta_px"):
+            huber_clamped(d, -1.0, 5.0)
+
     def test_torch_matches_numpy(self):
         import torch
 

@@ -145,6 +145,52 @@ class TestTrain:
         assert len({c.numpy().tobytes() for c in crops}) >= 5
         assert torch.equal(ds[(3, 0)][0], crops[3])  # and each draw is reproducible
 
+    def test_label_column(self, data, tmp_path):
+        # train.label_column picks the manifest column labels are read from (e.g. an aligned
+        # folder's "truth"); a missing column is an error that names it
+        import pandas as pd
+
+        agg = data[2]
+        man = pd.read_csv(agg / "manifest.csv")
+        root = tmp_path / "copy"
+        root.mkdir()
+        for col in ("image", "label"):
+            for rel in man[col]:
+                (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                (root / rel).write_bytes((agg / rel).read_bytes())
+        first = cv2.imread(str(agg / man.label[0]), cv2.IMREAD_UNCHANGED)
+        write_png(root / "alt/0.png", np.full_like(first, tx.WATER))
+        man["truth"] = "alt/0.png"
+        man.to_csv(root / "manifest.csv", index=False)
+        ds = train.TileDataset(root, "train", 3, 32, False, label_column="truth")
+        assert (ds.read(0)[1] == tx.WATER).all()
+        assert (train.TileDataset(root, "train", 3, 32, False).read(0)[1] != tx.WATER).any()
+        with pytest.raises(ConfigError, match="'pseudo'"):
+            train.TileDataset(root, "train", 3, 32, False, label_column="pseudo")
+
+    def test_init_from_teacher_checkpoint(self, trained, data, tmp_path):
+        # the student starts from the teacher: first conv summed over RGB, every other tensor copied
+        teacher = torch.load(trained, weights_only=True)["model"]
+        student = models.build_model(dict(TINY["model"], in_channels=1), quiet=True)
+        models.init_from_checkpoint(student, trained, 1)
+        own = student.state_dict()
+        n_summed = 0
+        for k, v in teacher.items():
+            if v.ndim == 4 and v.shape[1] == 3 and own[k].shape[1] == 1:
+                torch.testing.assert_close(own[k], v.sum(1, keepdim=True))
+                n_summed += 1
+            else:
+                torch.testing.assert_close(own[k], v, msg=k)
+        assert n_summed == 1
+        other = models.build_model({"encoder": "resnet18", "input_size": 64}, quiet=True)
+        with pytest.raises(ValueError, match="another architecture"):
+            models.init_from_checkpoint(other, trained, 3)
+        with pytest.raises(FileNotFoundError, match="init_checkpoint"):
+            models.init_from_checkpoint(other, tmp_path / "none.pt", 3)
+        # and through train.main: one epoch from the teacher's weights runs
+        conf = dict(TINY, epochs=1, samples_per_epoch=4, init_checkpoint=str(trained))
+        assert train.main(conf, data[2], tmp_path / "init").exists()
+
     def test_class_weights_inverse_sqrt(self, data):
         ds = train.TileDataset(data[2], "train", 3, 64, False)
         w = train.class_weights(ds, "inverse_sqrt", 10.0).numpy()
