@@ -225,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     ]
     if args.miss_frames:
         lines.append(
-            f"coarse-to-fine vs exhaustive search at {out['miss_spacing_m']} m over {out['miss_frames']} frames ({out['miss_image']}): missed (> one spacing) {out['miss_rate']:.0%}, mean |diff| {out['miss_mean_diff_m']:.3f} m"
+            f"coarse-to-fine vs exhaustive search at {out['miss_spacing_m']} m over {out['miss_frames']} frames ({out['miss_image']}): missed (farther than the 8 neighbours of the exhaustive optimum) {out['miss_rate']:.0%}, exactly equal {out['miss_exact_fraction']:.0%}, mean |diff| {out['miss_mean_diff_m']:.3f} m"
         )
     for ln in lines:
         print(ln)  # noqa: T201 - a benchmark's job is to print its figures
@@ -262,7 +262,10 @@ def _miss_rate(scene, smap, C, base, args, rng) -> dict:
         "miss_frames": len(d),
         "miss_image": f"{camera.width}x{camera.height}",
         "miss_spacing_m": spacing,
-        "miss_rate": float(np.mean(d > spacing * 1.01)),
+        # a miss: the coarse-to-fine optimum is not the exhaustive one nor one of its 8 neighbours
+        # (a neighbour is the same basin: the loss is flat to within noise at one grid step)
+        "miss_rate": float(np.mean(d > np.sqrt(2) * spacing * 1.01)),
+        "miss_exact_fraction": float(np.mean(d < 1e-6)),
         "miss_mean_diff_m": float(d.mean()),
         "miss_diffs_m": [round(x, 3) for x in d],
     }
