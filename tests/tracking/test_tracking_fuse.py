@@ -120,6 +120,13 @@ class TestConsistency:
             truth, np.random.default_rng(10), sigma_m=1.5, claimed_sigma_m=0.75, outlier_rate=0.0
         )
         assert consistency(fuse(halved, prior), truth)["nees_mean"] > 3.0
+        # the lower edge: fixes claiming twice their true sigma keep the NEES mean near 1.3 (the
+        # prior's own covariance bounds how far it can fall), so the "consistent" verdict above is
+        # what separates them: it must turn to "underconfident" here
+        doubled = simulate_fixes(
+            truth, np.random.default_rng(10), sigma_m=1.5, claimed_sigma_m=3.0, outlier_rate=0.0
+        )
+        assert consistency(fuse(doubled, prior), truth)["verdict"] == "underconfident"
 
     def test_overconfident_fixes_are_caught(self, matched):
         """Fixes claiming 0.1 m sigma with 3 m errors."""
