@@ -102,10 +102,7 @@ def _load_encoder_weights(model: torch.nn.Module, path: Path, in_channels: int) 
         state = torch.load(path, map_location="cpu", weights_only=True)
     state = state.get("state_dict", state) if isinstance(state, dict) else state
     enc = model.encoder.state_dict()
-    if in_channels == 1:  # sum the RGB filters of the first conv into one channel, as smp does
-        for k, v in state.items():
-            if k in enc and v.ndim == 4 and v.shape[1] == 3 and enc[k].shape[1] == 1:
-                state[k] = v.sum(1, keepdim=True)
+    state = _rgb_to_grey_filters(state, enc, in_channels)
     missing, unexpected = model.encoder.load_state_dict(state, strict=False)
     if len(missing) > 0.5 * len(enc):
         raise ValueError(
@@ -133,16 +130,8 @@ def init_from_checkpoint(model: torch.nn.Module, path: str | Path, in_channels: 
         raise ValueError(
             f"train.init_checkpoint: {path} is not a lightsout checkpoint (no 'model')"
         )
-    state, own = dict(ckpt["model"]), model.state_dict()
-    for k, v in state.items():
-        if (
-            k in own
-            and in_channels == 1
-            and v.ndim == 4
-            and v.shape[1] == 3
-            and own[k].shape[1] == 1
-        ):
-            state[k] = v.sum(1, keepdim=True)
+    own = model.state_dict()
+    state = _rgb_to_grey_filters(dict(ckpt["model"]), own, in_channels)
     bad = sorted(set(own) ^ set(state)) or [k for k in own if own[k].shape != state[k].shape]
     if bad:
         raise ValueError(
@@ -151,6 +140,19 @@ def init_from_checkpoint(model: torch.nn.Module, path: str | Path, in_channels: 
         )
     model.load_state_dict(state)
     logger.info("model: initialised from checkpoint %s", path)
+
+
+def _rgb_to_grey_filters(state: dict, own: dict, in_channels: int) -> dict:
+    """For a one-channel model, sum the RGB filters of its first convolution into one channel (as
+    smp does for pretrained weights); other tensors and three-channel models are left as they are."""
+    if in_channels != 1:
+        return state
+    return {
+        k: v.sum(1, keepdim=True)
+        if k in own and v.ndim == 4 and v.shape[1] == 3 and own[k].shape[1] == 1
+        else v
+        for k, v in state.items()
+    }
 
 
 def normalize(images: torch.Tensor) -> torch.Tensor:
