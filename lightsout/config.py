@@ -55,8 +55,25 @@ def merge_conf(
         elif isinstance(value, Mapping) and out[key] is not None:
             raise ConfigError(f"'{where}.{key}' is a scalar, got a mapping")
         else:
-            out[key] = copy.deepcopy(value)
+            out[key] = _as_declared(out[key], copy.deepcopy(value), f"{where}.{key}")
     return out
+
+
+def _as_declared(default: Any, value: Any, where: str) -> Any:
+    """``value`` checked against a numeric default: a string YAML left unparsed (``1e-3`` is a
+    string to YAML 1.1, which wants ``1.0e-3``) becomes the number it spells, anything else that is
+    not a number is refused here rather than failing deep inside the code that reads it."""
+    if isinstance(default, bool) or not isinstance(default, (int, float)):
+        return value
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            raise ConfigError(f"'{where}' must be a number, got {value!r}") from None
+        return int(number) if isinstance(default, int) and number.is_integer() else number
+    if isinstance(value, bool) or not isinstance(value, (int, float, type(None))):
+        raise ConfigError(f"'{where}' must be a number, got {type(value).__name__} {value!r}")
+    return value
 
 
 def conf_digest(conf: Mapping[str, Any]) -> str:

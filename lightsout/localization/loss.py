@@ -80,7 +80,8 @@ def huber_clamped(d: np.ndarray | torch.Tensor, delta: float, clamp: float):
     out = m - 2.0 * delta
     out *= m
     out *= 0.5
-    out += delta * d
+    d *= delta  # in place: a temporary image here made glibc hand pages back and fault them in
+    out += d  # again on every call (2.5 ms instead of 0.4 ms on a 660x530 float32 image)
     return out
 
 
@@ -289,20 +290,15 @@ class FastLoss:
         self.corr_min_cands = corr_min_cands
         self.threads = threads
         self.dev = torch.device(device)
-        cam = prob.camera
-        h, w = cam.height, cam.width
         delta, clamp = conf["huber_delta_px"], conf["clamp_px"]
         self.rho_c = float(huber_clamped(np.array([np.inf]), delta, clamp)[0])
         # per predicted class k: rho(DT to E_k); a class without edges costs rho_c everywhere, so
         # G_y = sum_k Wf[y, k] rho_k = sum_{k with edges} Wf[y, k] rho_k + rho_c sum_{others} Wf[y, k]
         ek = np.unique(prob.edges_cls)
         present = np.unique(prob.cls) if len(prob.cls) else np.zeros(0, np.int64)
-        rho_k = np.empty((len(ek), h * w), np.float32)
-
-        def edge_cost(n: int) -> None:
-            rho_k[n] = huber_clamped(_distance_to(prob.edge_image == ek[n]), delta, clamp).ravel()
-
-        _map(edge_cost, range(len(ek)), threads)
+        ek_img, rho_k = edge_cost_images(prob.edge_image, delta, clamp, threads)
+        if not np.array_equal(ek_img, ek):
+            raise ValueError("the edge image and the edge pixels of this level disagree")
         Wf = weights.forward.astype(np.float32)
         no_edges = np.setdiff1d(np.arange(NUM_CLASSES), ek)
         G = (
@@ -426,9 +422,9 @@ class FastLoss:
             m = on & (cls == ys[n])
             mask = np.zeros((hp, wp), bool)
             mask[vi[m], ui[m]] = True
-            rows[n] = huber_clamped(_distance_to(mask), delta, clamp).ravel()
+            _cost_image(mask, delta, clamp, rows[n].reshape(hp, wp))
 
-        _map(point_cost, range(len(ys)), self.threads)
+        _map(point_cost, range(len(ys)), self.threads, hp * wp)
         W = self.w.reverse[self.ek].astype(np.float32)  # (len(ek), K)
         const = self.rho_c * (W.sum(1) - W[:, ys].sum(1))
         H = np.broadcast_to(const[:, None], (len(self.ek), hp * wp))
@@ -639,13 +635,36 @@ class FastLoss:
         return out
 
 
+def edge_cost_images(
+    edge_image: np.ndarray, delta: float, clamp: float, threads: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """The forward term's per-class costs of one edge image (class ids, ``IGNORE`` = no edge):
+    the edge classes present (E,) and ``rho(min(DT to E_k, clamp))`` for each, (E, h * w) float32."""
+    h, w = edge_image.shape
+    counts = np.bincount(edge_image.ravel(), minlength=256)[:NUM_CLASSES]
+    ek = np.flatnonzero(counts)
+    rho_k = np.empty((len(ek), h * w), np.float32)
+
+    def edge_cost(n: int) -> None:
+        _cost_image(edge_image == ek[n], delta, clamp, rho_k[n].reshape(h, w))
+
+    _map(edge_cost, range(len(ek)), threads, h * w)
+    return ek, rho_k
+
+
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
-def _map(fn, items, threads: int) -> None:
-    """Run ``fn`` over ``items``, on a shared pool of ``threads`` workers when ``threads > 1``."""
+#: images smaller than this (pixels) are transformed on the calling thread: handing them to the
+#: pool costs more than it saves (the coarse levels' canvases are 10-30k pixels)
+MIN_POOL_PIXELS = 100_000
+
+
+def _map(fn, items, threads: int, pixels: int = MIN_POOL_PIXELS) -> None:
+    """Run ``fn`` over ``items``, on a shared pool of ``threads`` workers when ``threads > 1``
+    and each item's image has at least ``MIN_POOL_PIXELS`` pixels."""
     items = list(items)
-    if threads <= 1 or len(items) <= 1:
+    if threads <= 1 or len(items) <= 1 or pixels < MIN_POOL_PIXELS:
         for i in items:
             fn(i)
         return
@@ -664,8 +683,58 @@ def _distance_to(mask: np.ndarray) -> np.ndarray:
     """
     if not mask.any():
         return np.full(mask.shape, np.inf, np.float32)
-    src = np.where(mask, 0, 255).astype(np.uint8)
+    src = np.where(mask, np.uint8(0), np.uint8(255))
     return cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_5)
+
+
+#: side (px) of the tiles ``_cost_image`` skips when no feature is near them
+COST_TILE_PX = 128
+
+
+def _cost_image(mask: np.ndarray, delta: float, clamp: float, out: np.ndarray) -> None:
+    """``out[:] = rho(min(distance to the nearest True pixel, clamp))`` (Huber ``delta``), float32.
+
+    Equal to ``huber_clamped(_distance_to(mask), delta, clamp)``, but the distance transform runs
+    only near the features: the image is cut into ``COST_TILE_PX`` tiles, a tile with no feature
+    within ``clamp + 2`` px is the clamped cost ``rho(clamp)`` throughout, and each run of the other
+    tiles along a tile row is transformed with a margin of that width. Within the clamp a chamfer
+    distance is the same in the cropped and the full image (an optimal 5x5 chamfer path stays in the
+    bounding box of its two ends, and the nearest feature of a pixel closer than the clamp lies in
+    the margin), so only values that the clamp cuts anyway can differ; tested against the full
+    transform. Most classes touch a third of the tiles of a frame or fewer.
+    """
+    h, w = mask.shape
+    rho_c = float(huber_clamped(np.array([np.inf]), delta, clamp)[0])
+    out.fill(rho_c)
+    if not mask.any():
+        return
+    halo, T = int(np.ceil(clamp)) + 2, COST_TILE_PX
+    near = cv2.dilate(mask.view(np.uint8), np.ones((2 * halo + 1, 2 * halo + 1), np.uint8))
+    th, tw = -(-h // T), -(-w // T)
+    padded = np.zeros((th * T, tw * T), np.uint8)
+    padded[:h, :w] = near
+    need = padded.reshape(th, T, tw, T).any(axis=(1, 3))
+    for r in range(th):
+        cols = np.flatnonzero(need[r])
+        if len(cols) == 0:
+            continue
+        # runs of consecutive needed tiles in this tile row
+        breaks = np.flatnonzero(np.diff(cols) > 1)
+        for c0, c1 in zip(
+            cols[np.r_[0, breaks + 1]], cols[np.r_[breaks, len(cols) - 1]] + 1, strict=True
+        ):
+            y0, y1, x0, x1 = r * T, min((r + 1) * T, h), c0 * T, min(c1 * T, w)
+            Y0, Y1, X0, X1 = (
+                max(y0 - halo, 0),
+                min(y1 + halo, h),
+                max(x0 - halo, 0),
+                min(x1 + halo, w),
+            )
+            crop = mask[Y0:Y1, X0:X1]
+            if not crop.any():
+                continue  # features only beyond the image edge of the margin: all clamped
+            d = _distance_to(crop)[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]
+            out[y0:y1, x0:x1] = huber_clamped(d, delta, clamp)
 
 
 def _bilinear(

@@ -198,9 +198,11 @@ class TestLoss:
         d = np.linalg.norm(cands[np.argmin(corr["loss"])] - cands[np.argmin(ref["loss"])])
         assert d <= 0.5 + 1e-9  # within one grid spacing of the reference's optimum
 
-    def test_worker_threads_do_not_change_the_loss(self, scene, frame, small_camera):
+    def test_worker_threads_do_not_change_the_loss(self, scene, frame, small_camera, monkeypatch):
+        from lightsout.localization import loss
         from lightsout.localization.search import grid_around
 
+        monkeypatch.setattr(loss, "MIN_POOL_PIXELS", 0)  # the test images are small: use the pool
         prob = _problem(scene, frame, small_camera)
         w = MatchWeights.from_confusion(_noisy_confusion())
         cands, _ = grid_around(frame[2][:2], 2.0, 0.5)
@@ -219,3 +221,43 @@ class TestLoss:
             out = L(frame[2][None, :2])
             np.testing.assert_allclose(out["forward"], rho_c, rtol=1e-6)
             np.testing.assert_allclose(out["reverse"], rho_c, rtol=1e-6)
+
+
+class TestCostImage:
+    """The tiled, clamp-limited cost image against the plain full-image transform."""
+
+    @staticmethod
+    def _masks(rng, n):
+        for _ in range(n):
+            h, w = (int(v) for v in rng.integers(8, 400, 2))
+            m = np.zeros((h, w), bool)
+            for _ in range(int(rng.integers(1, 40))):  # short lines and dots
+                y, x, length = (
+                    int(rng.integers(0, h)),
+                    int(rng.integers(0, w)),
+                    int(rng.integers(1, 60)),
+                )
+                dy, dx = rng.integers(-1, 2, 2)
+                m[
+                    np.clip(y + dy * np.arange(length), 0, h - 1),
+                    np.clip(x + dx * np.arange(length), 0, w - 1),
+                ] = True
+            yield m
+        yield np.zeros((50, 70), bool)  # no feature: the clamp everywhere
+        yield np.ones((50, 70), bool)
+        edge = np.zeros((300, 300), bool)
+        edge[0, 150] = edge[299, 0] = True  # features on the border only
+        yield edge
+
+    @pytest.mark.parametrize("tile", [8, 32, 128])
+    def test_equals_the_full_transform(self, tile, monkeypatch):
+        from lightsout.localization import loss
+
+        monkeypatch.setattr(loss, "COST_TILE_PX", tile)
+        rng = np.random.default_rng(tile)
+        for m in self._masks(rng, 25):
+            for delta, clamp in ((2.0, 5.0), (0.0, 3.0), (4.0, 10.0), (1.0, 2.5)):
+                ref = huber_clamped(loss._distance_to(m), delta, clamp)
+                out = np.full(m.shape, np.nan, np.float32)
+                loss._cost_image(m, delta, clamp, out)
+                np.testing.assert_array_equal(out, ref)
