@@ -60,20 +60,20 @@ def merge_conf(
 
 
 def _as_declared(default: Any, value: Any, where: str) -> Any:
-    """``value`` checked against a numeric default: a string YAML left unparsed (``1e-3`` is a
-    string to YAML 1.1, which wants ``1.0e-3``) becomes the number it spells, anything else that is
-    not a number is refused here rather than failing deep inside the code that reads it."""
-    if isinstance(default, bool) or not isinstance(default, (int, float)):
+    """A string where the default is a number becomes the number it spells: YAML 1.1 reads
+    ``1e-3`` as a string (it wants ``1.0e-3``), which used to fail deep inside the code that read
+    it. Other values pass unchanged (some numeric keys also take a list or a keyword)."""
+    if (
+        isinstance(default, bool)
+        or not isinstance(default, (int, float))
+        or not isinstance(value, str)
+    ):
         return value
-    if isinstance(value, str):
-        try:
-            number = float(value)
-        except ValueError:
-            raise ConfigError(f"'{where}' must be a number, got {value!r}") from None
-        return int(number) if isinstance(default, int) and number.is_integer() else number
-    if isinstance(value, bool) or not isinstance(value, (int, float, type(None))):
-        raise ConfigError(f"'{where}' must be a number, got {type(value).__name__} {value!r}")
-    return value
+    try:
+        number = float(value)
+    except ValueError:
+        return value
+    return int(number) if isinstance(default, int) and number.is_integer() else number
 
 
 def conf_digest(conf: Mapping[str, Any]) -> str:

@@ -17,7 +17,7 @@ class TestMergeConf:
             merge_conf(d, {"b": 3})
         assert d == {"a": 1, "b": {"c": 2, "d": 3}}  # inputs untouched
 
-    def test_numbers_yaml_left_as_strings_are_parsed_or_refused(self):
+    def test_numbers_yaml_left_as_strings_are_parsed(self):
         import yaml
 
         d = {"lr": 0.5, "epochs": 10, "flag": True, "name": "x", "maybe": None}
@@ -26,15 +26,15 @@ class TestMergeConf:
         out = merge_conf(d, {"lr": lr, "epochs": "12"})
         assert out["lr"] == pytest.approx(0.001) and isinstance(out["lr"], float)
         assert out["epochs"] == 12 and isinstance(out["epochs"], int)
-        assert merge_conf(d, {"epochs": 2.5})["epochs"] == 2.5  # a number stays as given
-        with pytest.raises(ConfigError, match="'conf.lr' must be a number, got 'fast'"):
-            merge_conf(d, {"lr": "fast"})
-        with pytest.raises(ConfigError, match="'conf.epochs' must be a number"):
-            merge_conf(d, {"epochs": [1, 2]})
-        with pytest.raises(ConfigError, match="'conf.epochs' must be a number"):
-            merge_conf(d, {"epochs": True})
-        # non-numeric defaults are not type-checked here
-        assert merge_conf(d, {"flag": "yes", "name": 3, "maybe": "1e-3"})["maybe"] == "1e-3"
+        assert merge_conf(d, {"epochs": "2.5"})["epochs"] == 2.5
+        # a list or a keyword for a numeric key passes (pyramid_target_px takes one per level)
+        assert merge_conf(d, {"lr": [1.5, 0.6], "epochs": "auto"}) == {
+            **d,
+            "lr": [1.5, 0.6],
+            "epochs": "auto",
+        }
+        # non-numeric defaults are not converted
+        assert merge_conf(d, {"name": "1e-3", "maybe": "1e-3"})["maybe"] == "1e-3"
 
     def test_digest_is_order_free(self):
         assert (

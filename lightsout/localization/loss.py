@@ -294,8 +294,8 @@ class FastLoss:
         self.rho_c = float(huber_clamped(np.array([np.inf]), delta, clamp)[0])
         # per predicted class k: rho(DT to E_k); a class without edges costs rho_c everywhere, so
         # G_y = sum_k Wf[y, k] rho_k = sum_{k with edges} Wf[y, k] rho_k + rho_c sum_{others} Wf[y, k]
-        ek = np.unique(prob.edges_cls)
-        present = np.unique(prob.cls) if len(prob.cls) else np.zeros(0, np.int64)
+        ek = _classes(prob.edges_cls)
+        present = _classes(prob.cls)
         ek_img, rho_k = edge_cost_images(prob.edge_image, delta, clamp, threads)
         if not np.array_equal(ek_img, ek):
             raise ValueError("the edge image and the edge pixels of this level disagree")
@@ -320,11 +320,7 @@ class FastLoss:
         )  # (E, K)
         self.Wr_pos = weights.reverse > 0
         # map classes that some edge can be explained by: only their distance images are needed
-        used = (
-            self.Wr_pos[np.unique(self.ecls)].any(0)
-            if len(self.ecls)
-            else np.zeros(NUM_CLASSES, bool)
-        )
+        used = self.Wr_pos[ek].any(0) if len(self.ecls) else np.zeros(NUM_CLASSES, bool)
         self.wanted = np.flatnonzero(used & np.isin(np.arange(NUM_CLASSES), present))
         self.ek = ek  # edge classes that occur; an edge's row in the reverse cost images:
         self.e_row = torch.from_numpy(np.searchsorted(ek, self.ecls)).to(self.dev)
@@ -510,7 +506,7 @@ class FastLoss:
         ok = front & (uc[:, 0] >= 0) & (uc[:, 0] < wp - 1) & (uc[:, 1] >= 0) & (uc[:, 1] < hp - 1)
         uc, cls = uc[ok], self.p.cls[ok]
         # forward: bilinear splat per map class, against G_y on the canvas (zero outside the image)
-        present = np.unique(cls)
+        present = _classes(cls)
         u0, v0 = np.floor(uc[:, 0]).astype(np.int64), np.floor(uc[:, 1]).astype(np.int64)
         fu, fv = uc[:, 0] - u0, uc[:, 1] - v0
         S = np.zeros((len(present) + 1, hp * wp), np.float32)  # last row: all classes (counts)
@@ -675,6 +671,11 @@ def _map(fn, items, threads: int, pixels: int = MIN_POOL_PIXELS) -> None:
         f.result()  # re-raises a worker's exception here
 
 
+def _classes(cls: np.ndarray) -> np.ndarray:
+    """The class ids that occur in ``cls``, ascending (``np.unique`` without its sort)."""
+    return np.flatnonzero(np.bincount(np.asarray(cls, np.int64).ravel(), minlength=NUM_CLASSES))
+
+
 def _distance_to(mask: np.ndarray) -> np.ndarray:
     """Distance (px) from every pixel centre to the nearest ``True`` pixel (inf if none).
 
@@ -748,10 +749,12 @@ def _bilinear(
     """
     u = uv[..., 0].clamp(0, w - 1)
     v = uv[..., 1].clamp(0, h - 1)
-    u0 = u.floor().clamp(max=max(w - 2, 0))
-    v0 = v.floor().clamp(max=max(h - 2, 0))
-    fu, fv = (u - u0).clamp(0, 1), (v - v0).clamp(0, 1)
+    u0 = u.floor().clamp_(max=max(w - 2, 0))
+    v0 = v.floor().clamp_(max=max(h - 2, 0))
+    fu, fv = (u - u0).clamp_(0, 1), (v - v0).clamp_(0, 1)
     du, dv = (1 if w > 1 else 0), (w if h > 1 else 0)
-    idx = offset + v0.long() * w + u0.long()
-    g00, g01, g10, g11 = flat[idx], flat[idx + du], flat[idx + dv], flat[idx + dv + du]
-    return (1 - fv) * ((1 - fu) * g00 + fu * g01) + fv * ((1 - fu) * g10 + fu * g11)
+    idx = (v0.long() * w).add_(u0.long()).add_(offset)
+    # in-place index arithmetic, take() and lerp: half the time of the four-term blend
+    top = torch.lerp(torch.take(flat, idx), torch.take(flat, idx + du), fu)
+    bottom = torch.lerp(torch.take(flat, idx + dv), torch.take(flat, idx + (dv + du)), fu)
+    return torch.lerp(top, bottom, fv)
