@@ -27,7 +27,7 @@ KD-tree, and each candidate's nearest distances are a scatter-min over those pai
 from __future__ import annotations
 
 import logging
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -269,6 +269,9 @@ class FastLoss:
         corr_min_cands: blocks with at least this many candidates use the FFT correlation.
         threads: worker threads for the per-class distance transforms (OpenCV and NumPy release
             the GIL, so 2 uses both cores of a 2-core CPU).
+        edge_costs: ``edge_cost_images(prob.edge_image, ...)`` computed beforehand, or a Future of
+            it (``prefetch_edge_costs``: the search starts the full-resolution level's on another
+            core while the coarse levels run); None computes them here.
     """
 
     def __init__(
@@ -282,6 +285,7 @@ class FastLoss:
         block_px: float = 4.0,
         corr_min_cands: int = 16,
         threads: int = 1,
+        edge_costs: tuple[np.ndarray, np.ndarray] | Future | None = None,
     ):
         if reverse not in ("splat", "exact"):
             raise ValueError(f"reverse must be 'splat' or 'exact', got {reverse!r}")
@@ -296,15 +300,17 @@ class FastLoss:
         # G_y = sum_k Wf[y, k] rho_k = sum_{k with edges} Wf[y, k] rho_k + rho_c sum_{others} Wf[y, k]
         ek = _classes(prob.edges_cls)
         present = _classes(prob.cls)
-        ek_img, rho_k = edge_cost_images(prob.edge_image, delta, clamp, threads)
-        if not np.array_equal(ek_img, ek):
-            raise ValueError("the edge image and the edge pixels of this level disagree")
+        if edge_costs is None:
+            edge_costs = edge_cost_images(prob.edge_image, delta, clamp, threads)
+        elif isinstance(edge_costs, Future):
+            edge_costs = edge_costs.result()
+        ek_img, rho_k = edge_costs
+        if not np.array_equal(ek_img, ek) or rho_k.shape != (len(ek), prob.edge_image.size):
+            raise ValueError("edge_costs do not belong to this level's edge image")
         Wf = weights.forward.astype(np.float32)
         no_edges = np.setdiff1d(np.arange(NUM_CLASSES), ek)
-        G = (
-            Wf[np.ix_(present, ek)] @ rho_k
-            + self.rho_c * Wf[np.ix_(present, no_edges)].sum(1)[:, None]
-        )
+        G = _matmul(np.ascontiguousarray(Wf[np.ix_(present, ek)]), rho_k)
+        G += (self.rho_c * Wf[np.ix_(present, no_edges)].sum(1))[:, None]
         self.G = torch.from_numpy(np.ascontiguousarray(G, np.float32)).to(self.dev).reshape(-1)
         self.G_row = np.zeros(NUM_CLASSES, np.int64)  # map class -> row of G
         self.G_row[present] = np.arange(len(present))
@@ -345,7 +351,7 @@ class FastLoss:
 
     def _camera_points(self, t_ref: np.ndarray) -> torch.Tensor:
         C = np.array([t_ref[0], t_ref[1], 0.0]) + self.p.centre_offset
-        return torch.from_numpy((self.p.xyz - C) @ self.p.R_cam_from_world.T).to(
+        return torch.from_numpy(_matmul(self.p.xyz - C, self.p.R_cam_from_world.T)).to(
             self.dev, torch.float32
         )
 
@@ -425,7 +431,7 @@ class FastLoss:
         const = self.rho_c * (W.sum(1) - W[:, ys].sum(1))
         H = np.broadcast_to(const[:, None], (len(self.ek), hp * wp))
         if ys:
-            H = W[:, ys] @ rows + H
+            H = _matmul(np.ascontiguousarray(W[:, ys]), rows) + H
         return torch.from_numpy(np.ascontiguousarray(H, np.float32)).to(self.dev).reshape(-1)
 
     def _reverse_splat(
@@ -648,6 +654,15 @@ def edge_cost_images(
     return ek, rho_k
 
 
+_PREFETCH = ThreadPoolExecutor(1, thread_name_prefix="lightsout-prefetch")
+
+
+def prefetch_edge_costs(edge_image: np.ndarray, delta: float, clamp: float) -> Future:
+    """``edge_cost_images`` on a background thread: one core's worth of distance transforms that
+    overlaps the coarse levels' work on the calling thread."""
+    return _PREFETCH.submit(edge_cost_images, edge_image, delta, clamp, 1)
+
+
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
@@ -669,6 +684,14 @@ def _map(fn, items, threads: int, pixels: int = MIN_POOL_PIXELS) -> None:
         pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="lightsout-loss")
     for f in [pool.submit(fn, i) for i in items]:
         f.result()  # re-raises a worker's exception here
+
+
+def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` through torch, not NumPy's BLAS: OpenBLAS's worker threads spin on the other
+    core after every call, which took the core that ``prefetch_edge_costs`` and the transform
+    pool need (CPU/wall time 1.99 with one thread of useful work; the fast path runs torch with
+    one intra-op thread)."""
+    return (torch.from_numpy(a) @ torch.from_numpy(b)).numpy()
 
 
 def _classes(cls: np.ndarray) -> np.ndarray:

@@ -211,6 +211,23 @@ class TestLoss:
         for k in ("forward", "reverse", "n_visible"):
             np.testing.assert_array_equal(one[k], two[k])
 
+    def test_prefetched_edge_costs_give_the_same_loss(self, scene, frame, small_camera):
+        from lightsout.localization.loss import edge_cost_images, prefetch_edge_costs
+        from lightsout.localization.search import grid_around
+
+        prob = _problem(scene, frame, small_camera)
+        w = MatchWeights.from_confusion(_noisy_confusion())
+        cands, _ = grid_around(frame[2][:2], 2.0, 0.5)
+        plain = FastLoss(prob, w, _conf())(cands)
+        future = prefetch_edge_costs(prob.edge_image, 2.0, 5.0)
+        pre = FastLoss(prob, w, _conf(), edge_costs=future)(cands)
+        for k in ("forward", "reverse", "n_visible"):
+            np.testing.assert_array_equal(plain[k], pre[k])
+        other = prob.edge_image.copy()
+        other[other == prob.edges_cls[0]] = 255  # one edge class fewer
+        with pytest.raises(ValueError, match="do not belong"):
+            FastLoss(prob, w, _conf(), edge_costs=edge_cost_images(other, 2.0, 5.0))
+
     def test_empty_sets_cost_the_clamp(self, scene, frame, small_camera):
         prob = _problem(scene, frame, small_camera)
         prob.edges_uv, prob.edges_cls = np.zeros((0, 2)), np.zeros(0, np.int64)

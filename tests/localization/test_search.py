@@ -112,6 +112,30 @@ class TestLocalizer:
         )
         assert np.linalg.norm(a.xy - b.xy) < 0.1
 
+    def test_prefetch_feeds_the_full_resolution_level(
+        self, scene, frame, small_camera, monkeypatch
+    ):
+        from lightsout.localization import search
+
+        _, m = scene
+        conf = {"search_radius_m": 10.0}
+        a = Localizer(m, None, conf).localize(_frame(frame, small_camera))
+        calls = []
+        real = search.prefetch_edge_costs
+
+        def counting(*args):
+            calls.append(args[0].shape)
+            return real(*args)
+
+        monkeypatch.setattr(search, "prefetch_edge_costs", counting)
+        b = Localizer(m, None, conf).localize(_frame(frame, small_camera))
+        assert calls == [(small_camera.height, small_camera.width)]  # once, at full resolution
+        monkeypatch.setattr(search, "prefetch_edge_costs", lambda *args: None)  # computed in place
+        c = Localizer(m, None, conf).localize(_frame(frame, small_camera))
+        np.testing.assert_array_equal(a.xy, b.xy)
+        np.testing.assert_array_equal(a.xy, c.xy)
+        np.testing.assert_array_equal(a.cov, c.cov)
+
     def test_deterministic(self, scene, frame, small_camera):
         _, m = scene
         loc = Localizer(m, None, {"search_radius_m": 10.0})
