@@ -21,7 +21,7 @@ student:
   conf: {epochs: 12, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
   conf: {}
-  dense_conf: {cell_m: 1.0}
+  dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
   conf: {}
 localize:

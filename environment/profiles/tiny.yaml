@@ -21,7 +21,7 @@ student:
   conf: {epochs: 3, samples_per_epoch: 400, model: {input_size: 128}}
 reconstruct:
   conf: {}
-  dense_conf: {}
+  dense_conf: {fill_m: 5.0}
 fuse:
   conf: {}
 localize:

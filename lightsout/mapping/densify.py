@@ -24,6 +24,11 @@ Configuration (``default_conf``):
     min_texture: minimum grey-level standard deviation (0..255) of the reference patch.
     min_support, support_m: a kept cell needs ``min_support`` of its 8 neighbours kept within
         ``support_m`` of its height (removes isolated mismatches).
+    fill_m: fill the cells the checks dropped (mostly low texture: lawns, asphalt, water) with the
+        height and colour of the nearest kept cell, up to this distance (metres) from one; 0 = off.
+        A 2.5D gap fill for localisation maps, whose class transitions need the ground everywhere,
+        not only where it is textured; filled points are counted (``filled``) and the cloud's
+        accuracy is then that of the fill on flat ground.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ default_conf = {
     "min_texture": 3.0,
     "min_support": 2,
     "support_m": 0.3,
+    "fill_m": 0.0,
     "num_threads": 1,
 }
 
@@ -218,13 +224,35 @@ def _sweep(views: list[ImageView], sparse: np.ndarray, conf: dict):
     xyz = np.concatenate(out_xyz) if out_xyz else np.zeros((0, 3))
     rgb = np.concatenate(out_rgb) if out_rgb else np.zeros((0, 3), np.uint8)
     stats["kept"] = int(len(xyz))
+    stats["filled"] = 0
+    if conf["fill_m"] > 0 and len(xyz):
+        fx, fr = _fill_gaps(xyz, rgb, lo, cell, nx, ny, float(conf["fill_m"]))
+        stats["filled"] = int(len(fx))
+        xyz, rgb = np.concatenate([xyz, fx]), np.concatenate([rgb, fr])
     logger.info(
         "densify: %d of %d cells kept (%d too few views, %d low texture, %d low NCC, "
-        "%d without neighbour support)",
+        "%d without neighbour support), %d filled",
         stats["kept"], stats["cells"], stats["few_views"], stats["low_texture"], stats["low_ncc"],
-        stats["unsupported"],
+        stats["unsupported"], stats["filled"],
     )  # fmt: skip
     return xyz, rgb, stats
+
+
+def _fill_gaps(xyz, rgb, lo, cell, nx, ny, fill_m):
+    """Points for the empty cells of the (ny, nx) grid within ``fill_m`` of a kept cell, each with
+    the height and colour of its nearest kept cell (Euclidean on the grid, ties by scan order)."""
+    from scipy.ndimage import distance_transform_edt
+
+    ix = np.clip(np.floor((xyz[:, 0] - lo[0]) / cell).astype(np.int64), 0, nx - 1)
+    iy = np.clip(np.floor((xyz[:, 1] - lo[1]) / cell).astype(np.int64), 0, ny - 1)
+    owner = np.full((ny, nx), -1, np.int64)
+    owner[iy, ix] = np.arange(len(xyz))
+    dist, (ny_idx, nx_idx) = distance_transform_edt(owner < 0, return_indices=True)
+    fill = (owner < 0) & (dist * cell <= fill_m)
+    src = owner[ny_idx[fill], nx_idx[fill]]
+    gy, gx = np.nonzero(fill)
+    pts = np.stack([lo[0] + (gx + 0.5) * cell, lo[1] + (gy + 0.5) * cell, xyz[src, 2]], 1)
+    return pts, rgb[src]
 
 
 def _select_views(views, centres, axes, p, k):

@@ -58,3 +58,46 @@ def test_bad_input(textured_views):
         densify(textured_views, np.zeros((3, 3)))
     with pytest.raises(ConfigError):
         densify(textured_views, scene_points(2.0), {"method": "mvs"})
+
+
+def test_fill_gaps_takes_the_nearest_kept_cell_within_reach():
+    from scipy.spatial import cKDTree
+
+    from lightsout.mapping.densify import _fill_gaps
+
+    rng = np.random.default_rng(3)
+    cell, nx, ny, lo = 0.5, 40, 30, np.array([10.0, -5.0])
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny))
+    keep = rng.random((ny, nx)) < 0.3
+    keep[10:20, 15:30] = False  # a large hole: its middle is out of reach
+    xyz = np.stack(
+        [
+            lo[0] + (gx[keep] + 0.5) * cell,
+            lo[1] + (gy[keep] + 0.5) * cell,
+            rng.normal(0, 1, keep.sum()),
+        ],
+        1,
+    )
+    rgb = rng.integers(0, 255, (len(xyz), 3)).astype(np.uint8)
+    pts, col = _fill_gaps(xyz, rgb, lo, cell, nx, ny, fill_m=2.0)
+    # an independent reference: every empty cell centre within 2 m of a kept one, its nearest kept
+    centres = np.stack([lo[0] + (gx[~keep] + 0.5) * cell, lo[1] + (gy[~keep] + 0.5) * cell], 1)
+    d, _ = cKDTree(xyz[:, :2]).query(centres)
+    want = d <= 2.0 + 1e-9
+    assert len(pts) == want.sum() and 0 < len(pts) < (~keep).sum()
+    got = {tuple(np.round(p[:2], 6)): (p[2], tuple(c)) for p, c in zip(pts, col, strict=True)}
+    for c, dist in zip(centres[want], d[want], strict=True):
+        z, colour = got[tuple(np.round(c, 6))]
+        # the nearest kept cell, or one equally near (ties)
+        near = np.flatnonzero(np.abs(np.hypot(*(xyz[:, :2] - c).T) - dist) < 1e-9)
+        assert any(z == xyz[n, 2] and colour == tuple(rgb[n]) for n in near)
+    assert not set(got) & {tuple(np.round(p, 6)) for p in xyz[:, :2]}  # kept cells untouched
+
+
+def test_fill_is_counted_and_off_by_default(textured_views):
+    conf = {"cell_m": 1.0, "dz_m": 0.2, "min_texture": 12.0}
+    xyz0, _, st0 = densify(textured_views, scene_points(2.0), conf)
+    xyz1, _, st1 = densify(textured_views, scene_points(2.0), {**conf, "fill_m": 3.0})
+    assert st0["filled"] == 0 and st0["kept"] == len(xyz0)
+    assert st1["kept"] == st0["kept"] and st1["filled"] == len(xyz1) - len(xyz0) > 0
+    assert len(np.unique(np.round(xyz1[:, :2], 6), axis=0)) == len(xyz1)  # one point per cell
