@@ -111,9 +111,36 @@ class TestConsistency:
         fixes = simulate_fixes(truth, np.random.default_rng(10), sigma_m=1.5, outlier_rate=0.0)
         res = consistency(fuse(fixes, prior), truth)
         assert res["verdict"] == "consistent", res["reason"]
-        # reference: an honest 2-D estimator has E[NEES] = 2 (chi-square, 2 dof); the window is
-        # left by the miscalibrated filters below (over: > 10, under: < 1)
-        assert 1.0 < res["nees_mean"] < 3.0
+
+        # reference: an honest 2-D estimator has E[NEES] = 2 (chi-square, 2 dof). One run's mean
+        # over 200 correlated frames spreads too widely (1.3-2.4 over seeds) for a lower edge to
+        # mean anything, so the window is on the mean of 10 independent fix sequences, and both of
+        # its edges are left by a factor-2 covariance error: claiming half the true sigma above it,
+        # twice the true sigma below it
+        def mean_nees(claimed_sigma_m):
+            return np.mean(
+                [
+                    consistency(
+                        fuse(
+                            simulate_fixes(
+                                truth,
+                                np.random.default_rng(seed),
+                                sigma_m=1.5,
+                                claimed_sigma_m=claimed_sigma_m,
+                                outlier_rate=0.0,
+                            ),
+                            prior,
+                        ),
+                        truth,
+                    )["nees_mean"]
+                    for seed in range(10, 20)
+                ]
+            )
+
+        window = (1.2, 2.8)  # 2 +- 0.8
+        assert window[0] < mean_nees(1.5) < window[1]
+        assert mean_nees(0.75) > window[1]
+        assert mean_nees(3.0) < window[0]
         # the window is tight enough to matter: the same fixes claiming half their true sigma
         # (a factor-2 covariance error, far milder than the filters below) already leave it
         halved = simulate_fixes(
