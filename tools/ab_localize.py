@@ -22,7 +22,6 @@ import numpy as np
 from lightsout.bench import localize as bench
 from lightsout.geometry.camera import camera_preset
 from lightsout.localization.search import Localizer
-from lightsout.localization.synthetic import edge_map, make_scene
 
 
 def main() -> None:
@@ -36,9 +35,7 @@ def main() -> None:
     spec.loader.exec_module(mod)
     variants = mod.VARIANTS
     rng = np.random.default_rng(args.seed)
-    k = (args.size_m / 160.0) ** 2
-    scene = make_scene(args.size_m, 0.25, int(60 * k), int(6 * k), seed=args.seed)
-    smap = edge_map(scene, band=2, jitter=0.4, seed=args.seed)
+    scene, smap = bench.bench_scene(args.size_m, args.seed)
     frames = bench._frames(scene, camera_preset("h20t_thermal"), args.frames, args, rng)
     loc = Localizer(smap, bench._confusion(args.seed), {"search_radius_m": args.radius_m})
     loc.localize(frames[0][0])  # warm-up

@@ -112,12 +112,17 @@ def _hardware(device: str) -> str:
     return hw
 
 
+def bench_scene(size_m: float, seed: int):
+    """The benchmark's seeded synthetic site and its pruned semantic map (1500 m: 3.2M points)."""
+    k = (size_m / 160.0) ** 2
+    scene = make_scene(size_m, 0.25, int(60 * k), int(6 * k), seed=seed)
+    return scene, edge_map(scene, band=2, jitter=0.4, seed=seed)
+
+
 def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    k = (args.size_m / 160.0) ** 2
-    scene = make_scene(args.size_m, 0.25, int(60 * k), int(6 * k), seed=args.seed)
-    smap = edge_map(scene, band=2, jitter=0.4, seed=args.seed)
+    scene, smap = bench_scene(args.size_m, args.seed)
     camera = (
         camera_preset("h20t_thermal").scaled(args.camera_scale)
         if args.camera_scale != 1

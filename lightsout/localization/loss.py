@@ -37,7 +37,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from ..geometry.camera import Camera
-from ..taxonomy import NUM_CLASSES
+from ..taxonomy import IGNORE, NUM_CLASSES
 
 logger = logging.getLogger(__name__)
 
@@ -643,8 +643,8 @@ def edge_cost_images(
     """The forward term's per-class costs of one edge image (class ids, ``IGNORE`` = no edge):
     the edge classes present (E,) and ``rho(min(DT to E_k, clamp))`` for each, (E, h * w) float32."""
     h, w = edge_image.shape
-    counts = np.bincount(edge_image.ravel(), minlength=256)[:NUM_CLASSES]
-    ek = np.flatnonzero(counts)
+    ek = _classes(edge_image)
+    ek = ek[ek != IGNORE]
     rho_k = np.empty((len(ek), h * w), np.float32)
 
     def edge_cost(n: int) -> None:
@@ -754,10 +754,8 @@ def _cost_image(mask: np.ndarray, delta: float, clamp: float, out: np.ndarray) -
                 max(x0 - halo, 0),
                 min(x1 + halo, w),
             )
-            crop = mask[Y0:Y1, X0:X1]
-            if not crop.any():
-                continue  # features only beyond the image edge of the margin: all clamped
-            d = _distance_to(crop)[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]
+            # a needed tile has a feature within the margin, so the crop is never empty
+            d = _distance_to(mask[Y0:Y1, X0:X1])[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]
             out[y0:y1, x0:x1] = huber_clamped(d, delta, clamp)
 
 
