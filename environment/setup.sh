@@ -33,16 +33,25 @@ if ((${#need[@]})); then
 fi
 
 # --- virtual environment ----------------------------------------------------------------------
+# The lock pins torch's CPU build (on this machine's disk; lightsout needs no CUDA stack). A CUDA
+# GPU wants a CUDA build instead: LIGHTSOUT_TORCH=torch==2.14.1 ./environment/setup.sh (5.5 GB).
 LOCK=environment/requirements.lock
+TORCH="${LIGHTSOUT_TORCH:-}"
 STAMP=.venv/.lightsout-lock.sha256
-want="$(sha256sum "$LOCK" pyproject.toml | sha256sum | cut -d' ' -f1)"
+want="$( (cat "$LOCK" pyproject.toml; echo "$TORCH") | sha256sum | cut -d' ' -f1)"
 if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
   echo "lightsout setup: .venv is up to date"
 else
   [[ -x .venv/bin/python ]] || "$PY" -m venv .venv
   .venv/bin/python -m pip install -q --upgrade "pip<27" >/dev/null
-  echo "lightsout setup: installing the tested set into .venv (torch is large: a few minutes)"
-  .venv/bin/python -m pip install -q --disable-pip-version-check -r "$LOCK" 2>&1 | grep -v "is ignored: it is neither" || true
+  echo "lightsout setup: installing the tested set into .venv (about 3 GB: a few minutes)"
+  reqs="$LOCK"
+  if [[ -n "$TORCH" ]]; then
+    reqs=.venv/requirements-torch.txt
+    { grep -v '^torch==' "$LOCK"; echo "$TORCH"; } > "$reqs"
+    echo "lightsout setup: torch from LIGHTSOUT_TORCH: $TORCH"
+  fi
+  .venv/bin/python -m pip install -q --disable-pip-version-check -r "$reqs" 2>&1 | grep -v "is ignored: it is neither" || true
   .venv/bin/python -c "import torch, open3d, pycolmap, rerun, kornia" || { echo "lightsout setup: the install is incomplete (see above)" >&2; exit 1; }
   .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
   echo "$want" > "$STAMP"

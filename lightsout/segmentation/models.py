@@ -1,4 +1,4 @@
-"""DeepLabV3+ segmentation models (teacher and student) through segmentation-models-pytorch.
+"""DeepLabV3+ segmentation models (teacher and student); the networks are in ``nets``.
 
 Presets (``confs``), all DeepLabV3+ with 8 output classes:
 
@@ -7,13 +7,15 @@ Presets (``confs``), all DeepLabV3+ with 8 output classes:
 - ``mobilenet_v2``: CPU preset, 256x256, the fastest here.
 - ``mit_b0``: CPU preset with the paper's encoder family, 256x256.
 
-Config keys: ``encoder`` (an smp encoder name), ``in_channels`` (3 = RGB teacher, 1 = thermal
+Config keys: ``encoder`` (one of ``nets.ENCODERS``: ``mit_b0`` ... ``mit_b5``, ``mobilenet_v2``,
+``resnet18``), ``in_channels`` (3 = RGB teacher, 1 = thermal
 student), ``num_classes``, ``input_size`` (training crop side in pixels), ``encoder_weights_path``
-(a local ``.pth``/``.safetensors`` state dict of ImageNet weights for the encoder; null = train from
-scratch: no hub is contacted, ``encoder_weights=None`` makes no network call).
+(a local ``.pth``/``.safetensors`` state dict of ImageNet weights for the encoder, in the
+torchvision layout for MobileNetV2/ResNet-18 or the SegFormer layout for MiT; null = train from
+scratch). Nothing here can reach a network: there is no hub to ask.
 
 The model contract: ``forward(x)`` takes (B, in_channels, H, W) float images normalised by
-``normalize`` and returns (B, num_classes, H, W) logits; H and W must be multiples of 16.
+``normalize`` and returns (B, num_classes, H, W) logits; callers pad H and W to multiples of 16.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import torch
 
 from .. import taxonomy as tx
 from ..config import merge_conf
+from .nets import DeepLabV3Plus
 
 logger = logging.getLogger(__name__)
 
@@ -64,21 +67,14 @@ def build_model(conf: dict, quiet: bool = False) -> torch.nn.Module:
 
     Raises:
         FileNotFoundError: ``encoder_weights_path`` given but missing.
-        ValueError: ``in_channels`` not 1 or 3, or weights that do not fit the encoder.
+        ValueError: ``in_channels`` not 1 or 3, an unknown encoder, or weights that do not fit it.
     """
-    import segmentation_models_pytorch as smp
-
     conf = merge_conf(default_conf, conf, "model")
     if conf["in_channels"] not in (1, 3):
         raise ValueError(
             f"model.in_channels must be 1 (thermal) or 3 (RGB), got {conf['in_channels']}"
         )
-    model = smp.DeepLabV3Plus(
-        encoder_name=conf["encoder"],
-        encoder_weights=None,
-        in_channels=conf["in_channels"],
-        classes=conf["num_classes"],
-    )
+    model = DeepLabV3Plus(conf["encoder"], conf["in_channels"], conf["num_classes"])
     path = conf["encoder_weights_path"]
     if path:
         _load_encoder_weights(model, Path(path), conf["in_channels"])
@@ -143,8 +139,8 @@ def init_from_checkpoint(model: torch.nn.Module, path: str | Path, in_channels: 
 
 
 def _rgb_to_grey_filters(state: dict, own: dict, in_channels: int) -> dict:
-    """For a one-channel model, sum the RGB filters of its first convolution into one channel (as
-    smp does for pretrained weights); other tensors and three-channel models are left as they are."""
+    """For a one-channel model, sum the RGB filters of its first convolution into one channel (the
+    usual way to start a grey-input network from RGB weights); other tensors and three-channel models are left as they are."""
     if in_channels != 1:
         return state
     return {

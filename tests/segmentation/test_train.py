@@ -21,7 +21,7 @@ TINY = {
     "model": {"encoder": "mobilenet_v2", "input_size": 64},
     "batch_size": 4,
     "lr": 3e-3,
-    "samples_per_epoch": 24,
+    "samples_per_epoch": 48,
     "epochs": 3,
     "precision": "fp32",
     "bn_momentum": None,
@@ -82,9 +82,10 @@ class TestTrain:
         assert y.shape == (1, tx.NUM_CLASSES, 64, 64)
 
     def test_learns_the_colour_mapping(self, trained, data):
-        # well above the 25% chance of 4 equally frequent classes, after only 18 steps
+        # far above the 25% chance of 4 equally frequent classes, after only 36 steps (seeds 0-3
+        # give 72-89%; at 18 steps BatchNorm's running statistics still lag and it is a coin toss)
         metrics = json.loads((trained.parent / "val_metrics.json").read_text())
-        assert metrics["pixel_accuracy"] > 0.45
+        assert metrics["pixel_accuracy"] > 0.6
 
     def test_resume_matches_straight_run(self, data, tmp_path):
         _, _, agg = data

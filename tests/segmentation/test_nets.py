@@ -1,0 +1,115 @@
+"""DeepLabV3+ and its encoders (lightsout/segmentation/nets.py) against published references."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from lightsout.segmentation import nets
+
+
+def _params(m: torch.nn.Module) -> int:
+    return sum(p.numel() for p in m.parameters())
+
+
+class TestEncoders:
+    # torchvision's MobileNetV2 (3,504,872) and ResNet-18 (11,689,512) less their ImageNet
+    # classifiers (1280*1000+1000 and 512*1000+1000): the published architectures, exactly.
+    @pytest.mark.parametrize(
+        ("name", "expected"),
+        [("mobilenet_v2", 3_504_872 - 1_281_000), ("resnet18", 11_689_512 - 513_000)],
+    )
+    def test_cnn_parameter_counts_match_the_reference_architectures(self, name, expected):
+        assert _params(nets.DeepLabV3Plus(name, 3, 8).encoder) == expected
+
+    # SegFormer (Xie et al. 2021), Table 1: encoder parameters in millions
+    @pytest.mark.parametrize(
+        ("name", "millions"),
+        [("mit_b0", 3.4), ("mit_b1", 13.1), ("mit_b2", 24.2), ("mit_b5", 81.4)],
+    )
+    def test_mit_parameter_counts_match_segformer(self, name, millions):
+        got = _params(nets.MiTEncoder(3, name)) / 1e6
+        assert got == pytest.approx(millions, rel=0.03)
+
+    @pytest.mark.parametrize(
+        ("name", "stride"), [("mobilenet_v2", 16), ("resnet18", 16), ("mit_b0", 32)]
+    )
+    def test_feature_strides(self, name, stride):
+        enc = nets.DeepLabV3Plus(name, 1, 8).encoder.eval()
+        with torch.no_grad():
+            low, deep = enc(torch.zeros(1, 1, 128, 96))
+        assert low.shape[1:] == (enc.channels[0], 32, 24)
+        assert deep.shape[1:] == (enc.channels[1], 128 // stride, 96 // stride)
+
+
+class TestEfficientAttention:
+    def test_matches_a_direct_softmax_attention(self):
+        torch.manual_seed(0)
+        dim, heads, sr, h, w = 32, 2, 2, 6, 8
+        attn = nets.EfficientAttention(dim, heads, sr).eval()
+        x = torch.randn(3, h * w, dim)
+        with torch.no_grad():
+            got = attn(x, h, w)
+            # reference: reduce the token grid by an sr x sr patch projection, then plain attention
+            grid = x.transpose(1, 2).reshape(3, dim, h, w)
+            reduced = attn.norm(attn.sr(grid).flatten(2).transpose(1, 2))
+            q = attn.q(x)
+            k, v = attn.kv(reduced).chunk(2, dim=-1)
+            d = dim // heads
+            out = []
+            for i in range(heads):
+                s = slice(i * d, (i + 1) * d)
+                weights = torch.softmax(q[..., s] @ k[..., s].transpose(1, 2) / math.sqrt(d), -1)
+                out.append(weights @ v[..., s])
+            want = attn.proj(torch.cat(out, -1))
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+
+
+class TestDeepLabV3Plus:
+    @pytest.mark.parametrize("name", ["mobilenet_v2", "resnet18", "mit_b0"])
+    def test_logits_have_the_input_size_for_any_side(self, name):
+        model = nets.DeepLabV3Plus(name, 1, 8).eval()
+        with torch.no_grad():
+            for h, w in [(64, 64), (70, 90)]:
+                assert model(torch.zeros(2, 1, h, w)).shape == (2, 8, h, w)
+
+    @pytest.mark.parametrize("name", ["mobilenet_v2", "mit_b0"])
+    def test_samples_do_not_mix_in_a_batch(self, name):
+        # a reshape that confused batch and token axes would leak one image into another
+        torch.manual_seed(1)
+        model = nets.DeepLabV3Plus(name, 3, 8).eval()
+        x = torch.randn(2, 3, 64, 64)
+        with torch.no_grad():
+            both = model(x)
+            alone = model(x[1:])
+        torch.testing.assert_close(both[1:], alone, rtol=1e-4, atol=1e-4)
+
+    @pytest.mark.parametrize("name", ["mobilenet_v2", "resnet18", "mit_b0"])
+    def test_every_parameter_gets_a_gradient(self, name):
+        torch.manual_seed(2)
+        model = nets.DeepLabV3Plus(name, 1, 4).train()
+        model(torch.randn(2, 1, 64, 64)).square().mean().backward()
+        dead = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()]
+        assert dead == []
+
+    def test_unknown_encoder_is_refused_by_name(self):
+        with pytest.raises(ValueError, match="unknown encoder 'vgg16'"):
+            nets.DeepLabV3Plus("vgg16", 3, 8)
+
+    def test_stochastic_depth_drops_whole_samples_and_keeps_the_mean(self):
+        torch.manual_seed(3)
+        block = nets.MiTBlock(16, 1, 1, drop_path=0.25)
+        ones = torch.ones(4000, 3, 2)
+        block.train()
+        out = block._drop(ones)
+        per_sample = out[:, 0, 0]
+        # each sample's branch is dropped whole (0) or kept and scaled by 1 / 0.75
+        assert torch.all(out == per_sample[:, None, None])
+        kept = torch.isclose(per_sample, torch.tensor(1 / 0.75))
+        assert torch.all(kept | (per_sample == 0))
+        assert float((per_sample == 0).float().mean()) == pytest.approx(0.25, abs=0.03)
+        assert float(out.mean()) == pytest.approx(1.0, abs=0.05)
+        block.eval()
+        assert torch.equal(block._drop(ones), ones)
