@@ -35,6 +35,9 @@ localize:
     huber_4px_10px: {loss: {huber_delta_px: 4.0, clamp_px: 10.0}}
 track:
   conf:
+    # estimate the odometry's heading offset and scale error too (an EKF on x, y, psi, s): the
+    # prior's drift is mostly those two (docs/tracking.md, "bias states")
+    filter: {vio_bias_states: true}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     closed_loop: {enabled: true, yaw: {enabled: false}}

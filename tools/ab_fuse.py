@@ -1,0 +1,49 @@
+"""Compare filter configurations on a pipeline run's own fixes, without re-running anything else.
+
+Each variant (a JSON object of ``lightsout.tracking.filter`` overrides) is run through
+``lightsout.tracking.fuse.fuse`` over every site's ``data/loc/<site>/estimates.csv`` and night
+flight prior; prints the fused track's RMSE_2D / median 2D error per site against the truth the
+fixes table carries, beside the fixes' own RMSE. Example (docs/tracking.md)::
+
+    python tools/ab_fuse.py --data data '{}' '{"vio_bias_states": true}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from lightsout.flight import read_flight
+from lightsout.tracking.fuse import fuse
+from lightsout.tracking.fuse_track import read_fixes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("variants", nargs="+", help="JSON objects of filter overrides")
+    ap.add_argument("--data", type=Path, default=Path("data"), help="the pipeline's data folder")
+    ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
+    args = ap.parse_args()
+    logging.disable(logging.WARNING)
+    for text in args.variants:
+        variant = json.loads(text)
+        cells = []
+        for site in args.sites:
+            fixes = read_fixes(args.data / "loc" / site / "estimates.csv")
+            frames = read_flight(args.data / "twin" / site / "flights" / "night").frames
+            fused = fuse(fixes, frames, variant)
+            truth = fixes.set_index("frame_id").loc[fused.frame_id, ["truth_x_m", "truth_y_m"]]
+            err = np.hypot(*(fused[["x_m", "y_m"]].to_numpy() - truth.to_numpy()).T)
+            fix_rmse = float(np.sqrt(np.nanmean(fixes.error_m.to_numpy() ** 2)))
+            cells.append(
+                f"{site} {np.sqrt(np.mean(err**2)):.2f}/{np.median(err):.2f} (fixes {fix_rmse:.2f})"
+            )
+        print(f"{json.dumps(variant)}: " + " | ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
