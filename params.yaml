@@ -25,7 +25,9 @@ reconstruct:
 fuse:
   conf: {}
 localize:
-  conf: {}
+  # model_sigma_m: the map's and the segmentation's own error, which the loss curvature cannot
+  # see, fitted on session 5's default run (tools/calibrate_fixes.py; docs/localization.md)
+  conf: {model_sigma_m: 0.66}
   ablations:  # each runs on the first max_frames frames of every night flight
     forward_only: {loss: {lambda_r: 0.0}, max_frames: 20}
     reverse_only: {loss: {lambda_f: 0.0}, max_frames: 20}

@@ -26,6 +26,7 @@ reconstruct:
 fuse:
   conf: {}
 localize:
+  # after a first run, fit model_sigma_m on its fixes (tools/calibrate_fixes.py) and set it here
   conf: {}
   ablations:
     forward_only: {loss: {lambda_r: 0.0}}

@@ -20,6 +20,10 @@ Configuration (``default_conf``; override with ``merge_conf``, unknown keys are 
   whose loss is within ``margin`` of the surface's contrast (median minus best) flags "ambiguous".
 - ``temperature``: Laplace approximation ``cov = temperature * inv(Hessian of L)`` (m^2); calibrate
   with ``calibrate_temperature`` on the twin. ``max_std_m``: a larger 1-sigma flags "ambiguous".
+- ``model_sigma_m``: an isotropic 1-sigma (m) added to that covariance, ``cov += model_sigma_m^2 I``:
+  the error the loss curvature cannot see, because the map's points and the segmentation's
+  boundaries are themselves off by a fraction of a metre (0 on synthetic frames; the default profile
+  sets the value fitted on its own night frames, docs/localization.md).
 - ``final_level``: ``"climb"`` searches the last spacing by descent over 3x3 neighbourhoods from
   the previous level's best; ``"grid"`` evaluates its whole square (the paper's literal search).
 - ``subgrid``: refine the final grid optimum by a quadratic fit (also gives the Hessian).
@@ -71,6 +75,7 @@ default_conf: dict = {
     "ambiguity": {"distance_m": 5.0, "margin": 0.1},
     "min_contrast": 0.0,  # weak-match gate on (median - min) / median of the first level; 0 = off
     "temperature": 0.28,  # lightsout bench calibrate (docs/localization.md, Confidence and status)
+    "model_sigma_m": 0.0,  # isotropic error the curvature cannot see (map, segmentation); see docstring
     "max_std_m": 5.0,
     "subgrid": True,
     "final_level": "climb",
@@ -357,6 +362,10 @@ class Localizer:
             for a, b in zip(self.conf["spacings_m"], self.conf["spacings_m"][1:], strict=False)
         ):
             raise ValueError(f"localize.spacings_m must decrease, got {self.conf['spacings_m']}")
+        if not self.conf["model_sigma_m"] >= 0:
+            raise ValueError(
+                f"localize.model_sigma_m must be >= 0 (metres), got {self.conf['model_sigma_m']!r}"
+            )
         if self.conf["backend"] not in ("fast", "reference"):
             raise ValueError(
                 f"localize.backend must be 'fast' or 'reference', got {self.conf['backend']!r}"
@@ -539,6 +548,7 @@ class Localizer:
                 surfaces=surfaces,
             )
         xy, cov, cov_note = self._refine(surfaces[-1], best)
+        cov = cov + c["model_sigma_m"] ** 2 * np.eye(2)  # NaN (no fit) stays NaN
         contrast = _contrast(surfaces[0])
         status, reason = "ok", ""
         amb, spread = self._ambiguity(surfaces[0])

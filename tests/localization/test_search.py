@@ -136,6 +136,18 @@ class TestLocalizer:
         np.testing.assert_array_equal(a.xy, c.xy)
         np.testing.assert_array_equal(a.cov, c.cov)
 
+    def test_model_sigma_adds_an_isotropic_variance(self, scene, frame, small_camera):
+        _, m = scene
+        a = Localizer(m, None, {"search_radius_m": 10.0}).localize(_frame(frame, small_camera))
+        b = Localizer(m, None, {"search_radius_m": 10.0, "model_sigma_m": 0.5}).localize(
+            _frame(frame, small_camera)
+        )
+        np.testing.assert_array_equal(a.xy, b.xy)
+        assert a.status == b.status
+        np.testing.assert_allclose(b.cov - a.cov, 0.25 * np.eye(2), atol=1e-12)
+        with pytest.raises(ValueError, match="model_sigma_m must be >= 0"):
+            Localizer(m, None, {"model_sigma_m": -1.0})
+
     def test_deterministic(self, scene, frame, small_camera):
         _, m = scene
         loc = Localizer(m, None, {"search_radius_m": 10.0})
