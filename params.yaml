@@ -41,7 +41,9 @@ track:
     filter: {vio_bias_states: true}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
-    closed_loop: {enabled: true, yaw: {enabled: false}}
+    # (the closed loop's own localiser takes the localize stage's model_sigma_m, repeated here
+    # because a stage reads only its own section)
+    closed_loop: {enabled: true, yaw: {enabled: false}, localize: {model_sigma_m: 0.66}}
     # track.rrd: the fused and the closed-loop tracks (world/trajectory/{fused,closed_loop})
     write_rrd: true
     # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
