@@ -3,7 +3,9 @@
 Each variant (a JSON object of ``lightsout.tracking.filter`` overrides) is run through
 ``lightsout.tracking.fuse.fuse`` over every site's ``data/loc/<site>/estimates.csv`` and night
 flight prior; prints the fused track's RMSE_2D / median 2D error per site against the truth the
-fixes table carries, beside the fixes' own RMSE. Example (docs/tracking.md)::
+fixes table carries, beside the fixes' own RMSE. First it prints how rough each site's onboard
+prior is step to step: the error of each prior increment against the true one, as a fraction of
+the step. Example (docs/tracking.md)::
 
     python tools/ab_fuse.py --data data '{}' '{"vio_bias_states": true}'
 """
@@ -29,6 +31,16 @@ def main() -> None:
     ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
     args = ap.parse_args()
     logging.disable(logging.WARNING)
+    for site in args.sites:
+        fixes = read_fixes(args.data / "loc" / site / "estimates.csv")
+        d_prior = np.diff(fixes[["prior_x_m", "prior_y_m"]].to_numpy(), axis=0)
+        d_true = np.diff(fixes[["truth_x_m", "truth_y_m"]].to_numpy(), axis=0)
+        step = np.linalg.norm(d_true, axis=1)
+        ratio = np.linalg.norm(d_prior - d_true, axis=1) / step
+        print(
+            f"{site}: prior increment error / step, median {np.nanmedian(ratio):.1%}"
+            f" (steps of {np.nanmedian(step):.1f} m)"
+        )
     for text in args.variants:
         variant = json.loads(text)
         cells = []
