@@ -25,7 +25,10 @@ Configuration (``default_conf``; presets in ``confs``):
     min_registered_fraction: fewer registered images than this fraction of the input is an error.
     min_num_matches, init_min_num_inliers, abs_pose_min_num_inliers: COLMAP mapper thresholds
         (lower them for small or weakly textured images).
-    num_threads, seed: fixed for reproducibility.
+    num_threads, seed: fixed for reproducibility. With more than one thread pycolmap's feature
+        extraction, matching and mapping are not bit-identical between runs (measured on the twin:
+        same images, different points and camera centres), so the default is 1: a run's map, and
+        every localisation figure after it, is then the same each time.
     georeference: overrides of ``georeference.default_conf``.
     pose_source: ``sfm`` (incremental mapping, then the Sim3 to GPS) or ``priors`` (triangulate
         with the flight's RTK positions and gimbal attitude as fixed poses: for weakly textured
@@ -65,7 +68,7 @@ default_conf = {
     "min_num_matches": 15,
     "init_min_num_inliers": 100,
     "abs_pose_min_num_inliers": 30,
-    "num_threads": 2,
+    "num_threads": 1,  # 2 threads: ~1.5x faster, but not reproducible (see above)
     "seed": 0,
     "assume_nadir": True,
     "pose_source": "sfm",

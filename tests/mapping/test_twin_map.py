@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from lightsout.mapping.colmap_io import model_points
+from lightsout.mapping.colmap_io import model_points, read_views
 from lightsout.mapping.densify import main as densify_main
 from lightsout.mapping.evaluate import cloud_accuracy, label_agreement
 from lightsout.mapping.fuse import main as fuse_main
@@ -29,16 +29,21 @@ def tiny_site(tmp_path_factory):
     )
 
 
+def _first_images(flight, k: int = 21) -> ImageSet:
+    """The first ``k`` images of a flight: the first lines of the lawnmower keep SfM small."""
+    full = image_set_from_flight(flight)
+    k = min(k, len(full.names))
+    return ImageSet(
+        full.image_dir, full.names[:k], full.positions[:k], full.axes[:k], full.frame,
+        full.camera, full.frame_ids[:k], full.R_world_from_cam[:k],
+    )  # fmt: skip
+
+
 @pytest.fixture(scope="session")
 def tiny_map(tiny_site, tmp_path_factory):
     root = tmp_path_factory.mktemp("twin_map")
     flight = tiny_site / "flights" / "day_mapping"
-    full = image_set_from_flight(flight)
-    k = min(21, len(full.names))  # the first lines of the lawnmower: keeps SfM small
-    ims = ImageSet(
-        full.image_dir, full.names[:k], full.positions[:k], full.axes[:k], full.frame,
-        full.camera, full.frame_ids[:k], full.R_world_from_cam[:k],
-    )  # fmt: skip
+    ims = _first_images(flight)
     conf = {**default_conf, "pose_source": "priors", "max_num_features": 4000}
     rec = main(conf, ims, root / "rec")
     dense = densify_main({"cell_m": 1.0}, rec, flight)
@@ -56,6 +61,29 @@ def test_twin_reconstruction_and_dense_accuracy(tiny_map):
     acc_sparse = cloud_accuracy(sparse, txyz)
     assert acc_sparse["median_m"] < 0.5, acc_sparse
     assert dense.exists() and (rec / "dense.yaml").exists()
+
+
+@pytest.mark.slow
+def test_incremental_sfm_is_reproducible(tiny_site, tmp_path):
+    """Two runs of the default incremental SfM on the same images give the same map, bit for bit.
+
+    With two threads pycolmap's runs differ (points and centres), and with them every figure the
+    pipeline computes downstream; the default (one thread) must not.
+    """
+    ims = _first_images(tiny_site / "flights" / "day_mapping")
+    runs = []
+    for r in range(2):
+        rec = main({"max_num_features": 4000}, ims, tmp_path / f"rec{r}")
+        xyz, _ = model_points(rec / "sparse")
+        centres = np.array([v.centre for v in read_views(rec / "sparse")])
+        runs.append((xyz, centres, yaml.safe_load((rec / "report.yaml").read_text())))
+    (xyz0, c0, rep0), (xyz1, c1, rep1) = runs
+    assert rep0["num_registered_images"] >= 0.9 * len(ims.names)
+    assert len(xyz0) > 500
+    np.testing.assert_array_equal(xyz0, xyz1)
+    np.testing.assert_array_equal(c0, c1)
+    # and the map is georeferenced: the SfM centres sit on the flight's RTK positions
+    assert rep0["centre_residual_rmse_m"] < 0.5, rep0["centre_residual_rmse_m"]
 
 
 @pytest.mark.slow
