@@ -69,9 +69,13 @@ Track status and search radius
 ``track_status`` is ``tracking`` after an accepted fix, ``coasting`` while fewer than
 ``dead_reckoning_after`` consecutive frames passed without an accepted fix, and ``dead_reckoning``
 after that. In dead reckoning the covariance keeps growing with distance flown (nothing shrinks it)
-and is in addition inflated by ``dead_reckoning_inflation`` per frame until the search radius it
-implies reaches ``radius_max_m`` (a run of rejections is evidence that the model is too confident,
-for example because the odometry drift is systematic rather than a random walk), so the gate opens
+and, once a fix has been gated since the last accepted one, is in addition inflated by
+``dead_reckoning_inflation`` per frame until the search radius it implies reaches
+``radius_max_m`` (a run of rejections is evidence that the model is too confident, for example
+because the odometry drift is systematic rather than a random walk; frames whose fix was skipped
+for its status or missing are no such evidence, and the covariance then grows with the odometry
+model alone: inflating it there let the first wrong ``ok`` fix after a run of ambiguous frames
+pass the gate and confirmation at once, measured on the twin's west flight), so the gate opens
 by itself within a bounded number of frames; in addition, when the last ``reacquire_n`` rejected
 fixes agree with each other (their implied corrections lie within the chi-square gate of their
 mean) the filter re-initialises on the latest of them: this is how it recovers after having locked
@@ -100,7 +104,8 @@ Configuration keys (``default_conf``)
 ``gate_prob``           chi-square gate probability (2 dof).
 ``dead_reckoning_after`` consecutive frames without an accepted fix before ``dead_reckoning``.
 ``dead_reckoning_inflation`` factor on the position covariance per frame in dead reckoning, applied
-                        only while ``radius_k * sigma_max < radius_max_m`` (1 = none).
+                        only after a gated fix and while ``radius_k * sigma_max < radius_max_m``
+                        (1 = none).
 ``reacquire_n``         consistent rejected fixes needed to re-initialise (0 = never).
 ``confirm_sigma``       while unanchored, fixes further than this many sigmas from the prediction
                         wait for a consistent second fix (0 = never).
@@ -366,7 +371,13 @@ class FixFusionFilter:
             Q[2, 2] = (math.radians(c["psi_rw_deg_per_m"]) ** 2) * dist
             Q[3, 3] = (c["scale_rw_per_m"] ** 2) * dist
         self.P = F @ self.P @ F.T + Q
-        if self.status == "dead_reckoning" and c["radius_k"] * self.sigma_max < c["radius_max_m"]:
+        if (
+            self.status == "dead_reckoning"
+            and self._rejected
+            and c["radius_k"] * self.sigma_max < c["radius_max_m"]
+        ):
+            # only gated fixes are evidence of an over-confident model; frames whose fix was
+            # skipped (ambiguous, low evidence) or missing say nothing about it
             self.P[:2, :2] *= c["dead_reckoning_inflation"]
         self.P = 0.5 * (self.P + self.P.T)
         return self.position, self.search_radius()

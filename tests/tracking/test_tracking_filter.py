@@ -147,6 +147,24 @@ class TestGatingAndStatus:
         out = f.update(_fix(f.position + [1.0, 0.0], sigma=1.0))
         assert out.decision == "accepted" and out.status == "tracking"
 
+    def test_no_inflation_without_gated_fixes(self):
+        """Frames with skipped or no fixes grow the covariance by the odometry model alone
+        (closed form: s0^2 + k (drift * step)^2); a gated fix turns the inflation on."""
+        conf = {"drift_per_m": 0.03, "drift_var_per_s": 0.0, "dead_reckoning_after": 2}
+        f = FixFusionFilter(conf)
+        f.initialise([0.0, 0.0], 2.0)
+        for k in range(1, 11):
+            f.predict(np.array([20.0, 0.0]))
+            f.update(_fix([300.0, 0.0], status="ambiguous") if k % 2 else None)
+        assert f.status == "dead_reckoning"
+        expected = 2.0**2 + 10 * (0.03 * 20.0) ** 2
+        np.testing.assert_allclose(f.position_cov, np.eye(2) * expected, rtol=1e-12)
+        # a confident fix far off is gated: from then on dead reckoning inflates
+        assert f.update(_fix([300.0, 0.0], sigma=0.5)).decision == "gated"
+        f.predict(np.array([20.0, 0.0]))
+        grown = (expected + (0.03 * 20.0) ** 2) * conf.get("dead_reckoning_inflation", 1.1)
+        np.testing.assert_allclose(f.position_cov, np.eye(2) * grown, rtol=1e-12)
+
     def test_reacquire_after_locking_onto_wrong_position(self):
         """A filter 40 m off and very confident re-initialises on consistent fixes."""
         f = FixFusionFilter(

@@ -1,0 +1,71 @@
+"""Rerun the ``track`` stage's fused and closed-loop tracks on a pipeline run's own inputs.
+
+For each site this calls ``lightsout.tracking.fuse_track.main`` exactly as the ``track`` stage does
+(its fixes, night flight, map, student class maps and confusion matrix, the ``track`` section of
+``params.yaml``), with optional JSON overrides merged on top, and prints RMSE_2D / median of the
+fused and the closed-loop tracks from ``comparison.csv``. The yaw study and the recording are
+switched off (they do not change the tracks). Use it to A/B the tracking code or its settings
+without rerunning the pipeline; the run's own ``data/track/<site>/comparison.csv`` is the
+baseline. Example (docs/tracking.md)::
+
+    python tools/ab_track.py --data data --out /tmp/ab_track '{}' '{"filter": {"gate_prob": 0.99}}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from lightsout.config import merge_conf
+from lightsout.tracking import fuse_track
+
+
+def _nested_update(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _nested_update(out.get(k) or {}, v) if isinstance(v, dict) else v
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("variants", nargs="*", default=["{}"], help="JSON overrides of track.conf")
+    ap.add_argument("--data", type=Path, default=Path("data"), help="the pipeline's data folder")
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
+    ap.add_argument("--out", type=Path, required=True, help="scratch folder for the tracks")
+    args = ap.parse_args()
+    base = (yaml.safe_load(args.params.read_text()).get("track") or {}).get("conf") or {}
+    base = _nested_update(base, {"write_rrd": False, "yaw_study": {"max_frames": 0}})
+    d = args.data
+    for i, text in enumerate(args.variants or ["{}"]):
+        conf = _nested_update(base, json.loads(text))
+        merge_conf(fuse_track.default_conf, conf, "track")  # unknown keys fail here, not later
+        cells = []
+        for site in args.sites:
+            out = fuse_track.main(
+                conf,
+                d / "loc" / site / "estimates.csv",
+                d / "twin" / site / "flights" / "night",
+                args.out / f"v{i}" / site,
+                overwrite=True,
+                map_dir=d / "map" / site / "map" / "map",
+                labels_dir=d / "loc" / site / "segmentation" / "labels",
+                confusion_path=d / "seg" / "student" / "confusion" / "confusion.json",
+            )
+            cmp = pd.read_csv(out / "comparison.csv").set_index("track")
+            cell = [f"{site}"]
+            for track in ("fused", "closed_loop"):
+                if track in cmp.index:
+                    r = cmp.loc[track]
+                    cell.append(f"{track} {r.rmse_2d_m:.2f}/{r.median_2d_m:.2f}")
+            cells.append(" ".join(cell))
+        print(f"{text}: " + " | ".join(cells), flush=True)
+
+
+if __name__ == "__main__":
+    main()
