@@ -38,7 +38,10 @@ track:
   conf:
     # estimate the odometry's heading offset and scale error too (an EKF on x, y, psi, s): the
     # prior's drift is mostly those two (docs/tracking.md, "bias states")
-    filter: {vio_bias_states: true}
+    # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: the twin's night priors
+    # err by 0.055 per metre per axis (RMS over all four sites' steps, printed by tools/ab_fuse.py;
+    # the library default 0.03 is the paper's 1-3% drift); a real flight takes its VIO's figure
+    filter: {vio_bias_states: true, drift_per_m: 0.055}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     # (the closed loop's own localiser takes the localize stage's model_sigma_m, repeated here

@@ -22,7 +22,13 @@ Config keys (``default_conf``): ``model`` (see ``models``), ``epochs``, ``batch_
 which suits very short runs), ``class_weighting`` (``inverse_sqrt`` of the train pixel frequency, or ``none``),
 ``max_class_weight``, ``lr_schedule`` (``constant``, or ``cosine``: linear warm-up over
 ``warmup_fraction`` of all steps, then cosine decay to zero at the last step of ``epochs``; growing
-``epochs`` on resume stretches the remaining schedule), ``augment`` (random flips/rot90 and gain/offset jitter), ``weighted_sampling``
+``epochs`` on resume stretches the remaining schedule), ``augment`` (random flips/rot90 and gain/offset jitter),
+``invert_prob`` and ``gamma_max`` (intensity augmentation for the thermal student, applied with
+``augment``: each crop is inverted, ``255 - x``, with probability ``invert_prob`` and remapped by
+a gamma drawn log-uniformly in ``[1/gamma_max, gamma_max]``; 0 and 1 = off. Day and night thermal
+share the class boundaries but not their polarity: by day roofs and roads are the warm surfaces,
+by night water and trees, so a student that learned the day's polarity reads the night wrongly),
+``weighted_sampling``
 (use the manifest's inverse-size weights), ``samples_per_epoch`` (0 = sum of weights),
 ``max_val_tiles`` (0 = all), ``label_column`` (the manifest column trained and validated on:
 ``label``, or ``truth`` in an aligned folder to train the student on true labels, an upper bound
@@ -67,6 +73,8 @@ default_conf = {
     "class_weighting": "inverse_sqrt",
     "max_class_weight": 10.0,
     "augment": True,
+    "invert_prob": 0.0,
+    "gamma_max": 1.0,
     "weighted_sampling": True,
     "samples_per_epoch": 0,
     "max_val_tiles": 0,
@@ -129,7 +137,15 @@ class TileDataset(torch.utils.data.Dataset):
         seed: int = 0,
         max_tiles: int = 0,
         label_column: str = "label",
+        invert_prob: float = 0.0,
+        gamma_max: float = 1.0,
     ):
+        if not 0.0 <= invert_prob <= 1.0 or gamma_max < 1.0:
+            raise ConfigError(
+                f"train.invert_prob must be in [0, 1] and train.gamma_max >= 1, "
+                f"got {invert_prob} and {gamma_max}"
+            )
+        self.invert_prob, self.gamma_max = float(invert_prob), float(gamma_max)
         self.root = Path(data_dir)
         man = read_manifest(self.root)
         if label_column not in man.columns:
@@ -173,6 +189,7 @@ class TileDataset(torch.utils.data.Dataset):
             img, lab = _random_crop(img, lab, self.size, rng)
             if self.augment:
                 img, lab = _augment(img, lab, rng)
+                img = _remap_intensity(img, rng, self.invert_prob, self.gamma_max)
         else:
             img, lab = _pad16(img, lab)
         x = models.to_tensor_image(img, self.in_channels)
@@ -196,6 +213,23 @@ def _augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator):
     gain, offset = rng.uniform(0.8, 1.2), rng.uniform(-20, 20)
     img = (img.astype(np.float32) * gain + offset).clip(0, 255).astype(np.uint8)
     return np.ascontiguousarray(img), np.ascontiguousarray(lab)
+
+
+def _remap_intensity(
+    img: np.ndarray, rng: np.random.Generator, invert_prob: float, gamma_max: float
+) -> np.ndarray:
+    """Invert (probability ``invert_prob``) and gamma-remap (log-uniform in [1/g, g]) a uint8 crop.
+
+    The random numbers are drawn only for the augmentations switched on, so a config with both
+    off gives the same crops as before these keys existed.
+    """
+    if invert_prob > 0 and rng.random() < invert_prob:
+        img = 255 - img
+    if gamma_max > 1:
+        gamma = math.exp(rng.uniform(-math.log(gamma_max), math.log(gamma_max)))
+        lut = np.round(255.0 * (np.arange(256) / 255.0) ** gamma).astype(np.uint8)
+        img = lut[img]
+    return np.ascontiguousarray(img)
 
 
 def _pad_to(img: np.ndarray, lab: np.ndarray, h: int, w: int):
@@ -403,6 +437,8 @@ def main(
         conf["augment"],
         conf["seed"],
         label_column=conf["label_column"],
+        invert_prob=conf["invert_prob"],
+        gamma_max=conf["gamma_max"],
     )
     val_ds = TileDataset(
         data_dir,

@@ -146,6 +146,28 @@ class TestTrain:
         assert len({c.numpy().tobytes() for c in crops}) >= 5
         assert torch.equal(ds[(3, 0)][0], crops[3])  # and each draw is reproducible
 
+    def test_intensity_remap(self, data):
+        # off (the defaults): the crops are exactly those of plain augmentation
+        plain = train.TileDataset(data[2], "train", 1, 32, True)
+        off = train.TileDataset(data[2], "train", 1, 32, True, invert_prob=0.0, gamma_max=1.0)
+        for d in range(4):
+            assert torch.equal(plain[(d, 0)][0], off[(d, 0)][0])
+        # invert_prob 1: every crop is 255 - the plain crop (same crop, labels untouched)
+        inv = train.TileDataset(data[2], "train", 1, 32, True, invert_prob=1.0)
+        for d in range(4):
+            x, y = inv[(d, 0)]
+            x0, y0 = plain[(d, 0)]
+            assert torch.equal(x, 255 - x0) and torch.equal(y, y0)
+        # gamma: a monotonic remap, so the order of intensities is kept and 0 and 255 are fixed
+        rng = np.random.default_rng(0)
+        ramp = np.arange(256, dtype=np.uint8)[None].repeat(2, 0)
+        outs = [train._remap_intensity(ramp, rng, 0.0, 2.0)[0].astype(int) for _ in range(8)]
+        for o in outs:
+            assert np.all(np.diff(o) >= 0) and o[0] == 0 and o[-1] == 255
+        assert any(o[128] > 140 for o in outs) and any(o[128] < 116 for o in outs)
+        with pytest.raises(ConfigError, match="invert_prob"):
+            train.TileDataset(data[2], "train", 1, 32, True, invert_prob=1.5)
+
     def test_label_column(self, data, tmp_path):
         # train.label_column picks the manifest column labels are read from (e.g. an aligned
         # folder's "truth"); a missing column is an error that names it
