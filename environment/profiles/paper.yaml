@@ -42,7 +42,7 @@ track:
     # err by 0.055 per metre per axis (RMS over all four sites' steps, printed by tools/ab_fuse.py;
     # the library default 0.03 is the paper's 1-3% drift); a real flight takes its VIO's figure
     # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
-    # 6); on pier the track sat 12-14 m off for the two frames more that six take (docs/tracking.md)
+    # 6); on pier the track sat 12-14 m off for the three frames more that six took (docs/tracking.md)
     filter: {vio_bias_states: true, drift_per_m: 0.055, reacquire_n: 3}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
