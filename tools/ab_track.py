@@ -24,13 +24,6 @@ from lightsout.config import merge_conf
 from lightsout.tracking import fuse_track
 
 
-def _nested_update(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _nested_update(out.get(k) or {}, v) if isinstance(v, dict) else v
-    return out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("variants", nargs="*", default=["{}"], help="JSON overrides of track.conf")
@@ -39,12 +32,12 @@ def main() -> None:
     ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
     ap.add_argument("--out", type=Path, required=True, help="scratch folder for the tracks")
     args = ap.parse_args()
-    base = (yaml.safe_load(args.params.read_text()).get("track") or {}).get("conf") or {}
-    base = _nested_update(base, {"write_rrd": False, "yaw_study": {"max_frames": 0}})
+    stage = (yaml.safe_load(args.params.read_text()).get("track") or {}).get("conf") or {}
+    base = merge_conf(fuse_track.default_conf, stage, "track")
+    base = merge_conf(base, {"write_rrd": False, "yaw_study": {"max_frames": 0}}, "track")
     d = args.data
     for i, text in enumerate(args.variants or ["{}"]):
-        conf = _nested_update(base, json.loads(text))
-        merge_conf(fuse_track.default_conf, conf, "track")  # unknown keys fail here, not later
+        conf = merge_conf(base, json.loads(text), "track")  # unknown keys fail here, not later
         cells = []
         for site in args.sites:
             out = fuse_track.main(

@@ -21,11 +21,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-import yaml
 
+from lightsout.config import merge_conf
 from lightsout.flight import read_flight
 from lightsout.segmentation import models, train
 from lightsout.segmentation.align import predict
+from lightsout.segmentation.cli_common import overrides_from_args
 from lightsout.segmentation.metrics import confusion_matrix, scores
 
 RECIPE = {"epochs": 12, "samples_per_epoch": 600, "model": {"input_size": 128, "in_channels": 1}}
@@ -54,16 +55,16 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("data"), help="the pipeline's data folder")
     ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
     ap.add_argument("--scale", type=float, default=1.0)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+        help="override a training key (dotted for nested, value parsed as YAML); repeatable",
+    )  # fmt: skip
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument(
         "--checkpoint", type=Path, help="score this student instead of training one (--scale 1)"
     )
     args = ap.parse_args()
-    conf = {**RECIPE, "model": dict(RECIPE["model"])}
-    for kv in args.set:
-        key, value = kv.split("=", 1)
-        conf[key] = yaml.safe_load(value)
+    conf = merge_conf(train.resolve_conf("cpu", RECIPE), overrides_from_args(args), "train")
     best = args.checkpoint or _train(args.data, args.out, args.scale, conf)
     model, _ = models.load_checkpoint(best)
     pooled = np.zeros((8, 8), np.int64)
