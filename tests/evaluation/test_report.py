@@ -174,3 +174,35 @@ def test_evo_ape_matches_an_independent_rmse(tmp_path):
     ok = np.isfinite(est[:, 0])
     expected = np.sqrt(np.mean(np.sum((est[ok, :2] - truth[ok, :2]) ** 2, axis=1)))
     assert evo_ape_rmse(a, b) == pytest.approx(expected, rel=1e-4)
+
+
+def test_adaptation_section_puts_each_pass_in_its_column():
+    from lightsout.evaluation.report import AdaptationResult, adaptation_section
+
+    rng = np.random.default_rng(3)
+    first, second = _comparison(rng), _comparison(rng)
+    seg = {
+        "trained_on_frames": {"vic": 41, "west": 0}, "frames_used": 37, "frames_in_flight": 60,
+        "map_labels_miou": 0.612, "night_miou_day_student": 0.155, "night_miou_adapted": 0.402,
+    }  # fmt: skip
+    lines, metrics = adaptation_section({"pier": AdaptationResult(seg, first, second)})
+    table = _md_table(lines, "site").set_index("site")
+    f, s = first.set_index("track"), second.set_index("track")
+    row = table.loc["pier"]
+    assert row["student trained on (frames)"] == "vic (41), west (0)"
+    assert row["own frames labelled by the map"] == "37 / 60"
+    assert row["night mIoU %: day -> adapted"] == "15.5 -> 40.2"
+    assert row["closed loop RMSE / median (m)"] == (
+        f"{f.rmse_2d_m.closed_loop:.2f} / {f.median_2d_m.closed_loop:.2f} -> "
+        f"{s.rmse_2d_m.closed_loop:.2f} / {s.median_2d_m.closed_loop:.2f}"
+    )
+    m = metrics["pier"]
+    assert m["fixes_rmse_2d_m_first"] == pytest.approx(f.rmse_2d_m.fixes_only)
+    assert m["fixes_median_2d_m_adapted"] == pytest.approx(s.median_2d_m.fixes_only)
+    assert m["closed_loop_pct_gt_5m_adapted"] == pytest.approx(s.pct_gt_5m.closed_loop)
+    # a second pass without a closed loop reports n/a, not the first pass's figure
+    lines, metrics = adaptation_section(
+        {"pier": AdaptationResult(seg, first, second[second.track != "closed_loop"])}
+    )
+    assert np.isnan(metrics["pier"]["closed_loop_rmse_2d_m_adapted"])
+    assert "-> n/a / n/a" in _md_table(lines, "site").iloc[0]["closed loop RMSE / median (m)"]
