@@ -144,13 +144,20 @@ def main(
     table = flight.frames.set_index("frame_id").loc[used.frame_id].reset_index()
     table["x_m"], table["y_m"] = used.x_m.to_numpy(float), used.y_m.to_numpy(float)
     table["z_m"] = table.height_m.to_numpy(float)
+    att = ["gimbal_yaw_deg", "gimbal_pitch_deg", "gimbal_roll_deg", "height_m"]
+    finite = np.isfinite(table[att].to_numpy(float)).all(1)
+    dropped = [
+        {"frame_id": fid, "reason": "non-finite attitude or height"}
+        for fid in table.frame_id[~finite]
+    ]
+    table = table[finite].reset_index(drop=True)
     R, C = flight.camera_pose(cam_name, table)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
     for sub in ("images", "labels", "truth"):
         (tmp / sub).mkdir(parents=True)
-    rows, dropped = [], []
+    rows = []
     cm = np.zeros((tx.NUM_CLASSES, tx.NUM_CLASSES), np.int64)  # truth x rendered label
     val_every = round(1 / c["val_fraction"]) if c["val_fraction"] > 0 else 0
     for i, fid in enumerate(table.frame_id):
@@ -158,9 +165,6 @@ def main(
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p is not None else None
         if img is None:
             dropped.append({"frame_id": fid, "reason": f"unreadable image {p}"})
-            continue
-        if not (np.all(np.isfinite(R[i])) and np.all(np.isfinite(C[i]))):
-            dropped.append({"frame_id": fid, "reason": "non-finite attitude or height"})
             continue
         lab = renderer.render(cam, R[i], C[i])
         frac = float(np.mean(lab != tx.IGNORE))

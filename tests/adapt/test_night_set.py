@@ -114,3 +114,18 @@ def test_folds_must_partition_the_sites():
     ):
         with pytest.raises(ConfigError, match=msg):
             check_folds(folds, ["a", "b", "c"])
+
+
+def test_a_frame_with_nan_attitude_is_dropped_with_its_reason(tiny_site, oracle_map, tmp_path):
+    import shutil
+
+    flight = tmp_path / "night"
+    shutil.copytree(tiny_site / "flights" / "night", flight)
+    frames = pd.read_csv(flight / "frames.csv", dtype={"frame_id": str})
+    frames.loc[2, "gimbal_pitch_deg"] = np.nan
+    frames.to_csv(flight / "frames.csv", index=False)
+    s = night_set.main({"pose_source": "truth"}, flight, oracle_map, tmp_path / "set")
+    fid = frames.frame_id[2]
+    assert {"frame_id": fid, "reason": "non-finite attitude or height"} in s["dropped"]
+    assert s["frames_used"] == len(frames) - 1
+    assert not (tmp_path / "set" / "images" / f"{fid}.png").exists()
