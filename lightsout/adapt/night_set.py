@@ -16,7 +16,8 @@ those pairs as a training set in the aligned set's layout (``lightsout.segmentat
 
 Frames are used where the filter took the frame's fix (decision ``accepted``, ``confirmed`` or
 ``reacquired``) and its 1-sigma after the update is at most ``max_sigma_m``; ``pose_source:
-truth`` uses every frame at its true pose instead (a flight flown with GNSS, or an upper bound).
+truth`` uses every frame at its true position instead (a flight flown with GNSS, or an upper
+bound). The attitude and height are always the onboard ones.
 No truth enters the labels in the default; it is read only to score them.
 
 Configuration (``default_conf``): ``pose_source`` (``track`` or ``truth``), ``max_sigma_m``,
