@@ -182,81 +182,11 @@ stages:
       metrics:
         - data/timings/track_${item}.json:
             cache: false
-  adapt:
-    cmd: >-
-      lightsout stage notebooks/10_adapt.ipynb --section adapt --key sites -p student=data/seg/student/train/best.pt -p out_dir=data/seg/night --out-notebook data/notebooks/10_adapt.ipynb --outs data/seg/night --timing data/timings/adapt.json
-    deps:
-      - notebooks/10_adapt.ipynb
-      - data/seg/student
-      - data/twin/pier
-      - data/twin/vic
-      - data/twin/city
-      - data/twin/west
-      - data/map/pier/map
-      - data/map/vic/map
-      - data/map/city/map
-      - data/map/west/map
-      - data/track/pier
-      - data/track/vic
-      - data/track/city
-      - data/track/west
-      - lightsout/adapt
-      - lightsout/segmentation
-    params:
-      - sites
-      - adapt
-    outs:
-      - data/seg/night
-      - data/notebooks/10_adapt.ipynb
-    metrics:
-      - data/timings/adapt.json:
-          cache: false
-  localize_adapted:
-    foreach: ${sites}
-    do:
-      cmd: >-
-        lightsout stage notebooks/08_localize.ipynb --section localize -p flight_dir=data/twin/${item}/flights/night -p map_dir=data/map/${item}/map/map -p student=data/seg/night/students/${item}/best.pt -p confusion=data/seg/night/students/${item}/confusion.json -p "ablations={}" -p out_dir=data/loc_adapted/${item} --out-notebook data/notebooks/08_localize_adapted_${item}.ipynb --outs data/loc_adapted/${item} --timing data/timings/localize_adapted_${item}.json
-      deps:
-        - notebooks/08_localize.ipynb
-        - data/map/${item}/map
-        - data/twin/${item}
-        - data/seg/night
-        - lightsout/localization
-        - lightsout/segmentation/infer.py
-      params:
-        - localize.conf
-      outs:
-        - data/loc_adapted/${item}
-        - data/notebooks/08_localize_adapted_${item}.ipynb
-      metrics:
-        - data/timings/localize_adapted_${item}.json:
-            cache: false
-  track_adapted:
-    foreach: ${sites}
-    do:
-      cmd: >-
-        lightsout stage notebooks/09_track.ipynb --section track -p fixes_csv=data/loc_adapted/${item}/estimates.csv -p flight_dir=data/twin/${item}/flights/night -p map_dir=data/map/${item}/map/map -p labels_dir=data/loc_adapted/${item}/segmentation/labels -p confusion=data/seg/night/students/${item}/confusion.json -p out_dir=data/track_adapted/${item} --out-notebook data/notebooks/09_track_adapted_${item}.ipynb --outs data/track_adapted/${item} --timing data/timings/track_adapted_${item}.json
-      deps:
-        - notebooks/09_track.ipynb
-        - data/loc_adapted/${item}
-        - data/twin/${item}
-        - data/map/${item}/map
-        - data/seg/night
-        - lightsout/tracking
-        - lightsout/localization
-      params:
-        - track
-      outs:
-        - data/track_adapted/${item}
-        - data/notebooks/09_track_adapted_${item}.ipynb
-      metrics:
-        - data/timings/track_adapted_${item}.json:
-            cache: false
   evaluate:
     cmd: >-
-      lightsout stage notebooks/11_evaluate.ipynb --section evaluate --key sites -p out_dir=data/report --out-notebook data/notebooks/11_evaluate.ipynb --outs data/report --timing data/timings/evaluate.json
+      lightsout stage notebooks/10_evaluate.ipynb --section evaluate --key sites -p out_dir=data/report --out-notebook data/notebooks/10_evaluate.ipynb --outs data/report --timing data/timings/evaluate.json
     deps:
-      - notebooks/11_evaluate.ipynb
+      - notebooks/10_evaluate.ipynb
       - data/loc/pier
       - data/loc/vic
       - data/loc/city
@@ -265,15 +195,6 @@ stages:
       - data/track/vic
       - data/track/city
       - data/track/west
-      - data/loc_adapted/pier
-      - data/loc_adapted/vic
-      - data/loc_adapted/city
-      - data/loc_adapted/west
-      - data/track_adapted/pier
-      - data/track_adapted/vic
-      - data/track_adapted/city
-      - data/track_adapted/west
-      - data/seg/night
       - data/map/pier/map
       - data/map/vic/map
       - data/map/city/map
@@ -296,7 +217,7 @@ stages:
       - data/report/plots
       - data/report/trajectories
       - data/report/report.md
-      - data/notebooks/11_evaluate.ipynb
+      - data/notebooks/10_evaluate.ipynb
     metrics:
       - data/report/metrics.json:
           cache: false

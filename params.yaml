@@ -53,12 +53,5 @@ track:
     write_rrd: true
     # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
     yaw_study: {levels_deg: [0.0, 2.0, 4.0], max_frames: 3}
-adapt:
-  # the student fine-tuned on night frames labelled by the map at the first pass's confident
-  # track poses (lightsout.adapt, docs/segmentation.md); a site's student learns only from the
-  # other folds' night flights, so every adapted figure is held out. The stages localize_adapted
-  # and track_adapted rerun localize and track with it (their conf sections are shared).
-  folds: [[pier, city], [vic, west]]
-  conf: {}
 evaluate:
   conf: {}

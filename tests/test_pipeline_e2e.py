@@ -92,20 +92,6 @@ def test_outputs_exist_and_are_sane(pipeline):
         assert 0.0 < m[key]["mean"]["iou"] <= 1.0
     conf = json.loads((d / "seg" / "student" / "confusion" / "confusion.json").read_text())
     np.testing.assert_allclose(np.asarray(conf["matrix"]).sum(1), 1.0, atol=1e-6)
-    # night adaptation: each site's student learned from the other fold only, and the second
-    # pass localised every frame with it
-    assert "Night adaptation" in report
-    params = yaml.safe_load((pipeline / "params.yaml").read_text())
-    night = json.loads((d / "seg" / "night" / "metrics.json").read_text())
-    for fold in params["adapt"]["folds"]:
-        for site in fold:
-            s = night["sites"][site]
-            assert set(s["trained_on"]).isdisjoint(fold) and s["trained_on"]
-            assert 0.0 <= s["night_miou_adapted"] <= 1.0
-            assert (d / "seg" / "night" / "students" / site / "best.pt").exists()
-            est = pd.read_csv(d / "loc_adapted" / site / "estimates.csv", dtype={"frame_id": str})
-            assert len(est) == len(pd.read_csv(d / "loc" / site / "estimates.csv"))
-            assert np.isfinite(metrics["adaptation"][site]["closed_loop_rmse_2d_m_adapted"])
     for t in (d / "timings").glob("*.json"):
         assert json.loads(t.read_text())["wall_s"] > 0
 
@@ -123,8 +109,6 @@ def test_recordings_read_back(pipeline):
         d / "seg" / "teacher" / "teacher.rrd": ["/samples"],
         d / "seg" / "student" / "student.rrd": ["/samples"],
         d / "loc" / site / "localize.rrd": ["/world/trajectory/estimate", "/world/uav/thermal"],
-        d / "seg" / "night" / "adapt.rrd": ["/samples", "/curves"],
-        d / "track_adapted" / site / "track.rrd": ["/world/trajectory/closed_loop/position"],
         d / "track" / site / "track.rrd": [
             "/world/trajectory/fused/position",
             "/world/trajectory/closed_loop/position",

@@ -38,12 +38,5 @@ track:
     write_rrd: true
     # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
     yaw_study: {levels_deg: [2.0], max_frames: 1}
-adapt:
-  # the student fine-tuned on night frames labelled by the map at the first pass's confident
-  # track poses (lightsout.adapt, docs/segmentation.md); a site's student learns only from the
-  # other folds' night flights, so every adapted figure is held out. The stages localize_adapted
-  # and track_adapted rerun localize and track with it (their conf sections are shared).
-  folds: [[pier, city], [vic, west]]
-  conf: {train: {epochs: 1, samples_per_epoch: 48}}
 evaluate:
   conf: {}

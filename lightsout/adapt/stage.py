@@ -1,4 +1,7 @@
-"""Pipeline glue for the night adaptation stage (notebook 10; beyond the paper).
+"""Night adaptation of the student over several sites, held out by folds (beyond the paper).
+
+Not a stage of the default pipeline (docs/segmentation.md, "Night adaptation", says why);
+``tools/adapt_pass.py`` runs it, and a second localisation pass, on a finished run's outputs.
 
 ``adapt_students`` builds one night supervision set per site (``night_set.main``: the map
 rendered at the first pass's confident track poses), then, per fold of sites, fine-tunes the day
@@ -12,7 +15,7 @@ figures are held out, site by site. Each site gets the student of its own fold::
     OUT/folds/<k>/confusion/          C[y, k] on the student's own supervision set (the paper's
                                       recipe, with the map's labels in the teacher's place)
     OUT/students/<site>/best.pt       the student for <site> (a copy of its fold's), and its
-    OUT/students/<site>/confusion.json  confusion file, for the second-pass localisation
+    OUT/students/<site>/confusion.json  confusion file, for a second localisation pass
     OUT/eval/<site>/{day,adapted}/    both students scored on the site's night flight vs truth
     OUT/metrics.json                  per site: frames used, label quality, night mIoU before/after
     OUT/adapt.rrd                     training curves and, per site, a night frame with its map

@@ -5,9 +5,9 @@
 - ``report.md``: Table II (raw and bias-corrected, gated), Table III, the ablations, the
   segmentation tables, the map summary, each beside the paper's figures, and the tracking section
   (beyond the paper, ``tracking_section``): per site drift only / fixes only (the paper) / fused /
-  closed loop side by side, the yaw-injection study and the trajectory plots; and the night
-  adaptation section (beyond the paper, ``adaptation_section``): first pass against the second
-  pass with the night-adapted student, per site.
+  closed loop side by side, the yaw-injection study and the trajectory plots; and, where given,
+  the night adaptation section (``adaptation_section``, which ``tools/adapt_pass.py`` also
+  prints): the first pass against the second with the night-adapted student, per site.
 - ``metrics.json``: the headline numbers for ``dvc metrics show`` (``tracking``: per site and track
   RMSE_2D, median, % > 5 m, longest excursion; ``yaw_study``: per site and injected level).
 - ``plots/``: ``errors_<site>.csv`` (per-frame error and edge count, for ``dvc plots``),
@@ -356,11 +356,10 @@ def adaptation_section(adaptation: Mapping[str, AdaptationResult]) -> tuple[list
         "The semantic map, rendered at the first pass's confident closed-loop poses, labels night "
         "frames; the day student is fine-tuned on them (`lightsout.adapt`, docs/segmentation.md). "
         "A site's student learned only from the *other* folds' night flights, so its night mIoU "
-        "(against the true labels) and the second pass (`localize_adapted`, `track_adapted`: the "
-        "same localiser and filter with that student and its confusion matrix) are held out. "
-        "*Map labels mIoU*: the site's own map labels at its tracked poses against the truth "
-        "(what the other fold's student would learn from this site). Tables II and III above are "
-        "the first pass, the paper's method.",
+        "(against the true labels) and the second pass (the same localiser and filter with that "
+        "student and its confusion matrix) are held out. *Map labels mIoU*: the site's own map "
+        "labels at its tracked poses against the truth (what the other fold's student learns "
+        "from this site). The first pass is the pipeline's `track` stage.",
         "",
         pd.DataFrame(rows).to_markdown(index=False, disable_numparse=True),
         "",

@@ -10,8 +10,6 @@ Inputs, all produced by the pipeline (``dvc.yaml`` declares each as a dependency
 - ``{data_root}/track/<site>/``: the track stage: ``metrics.json`` (comparison of drift only /
   fixes only / fused / closed loop, consistency, closed-loop summary), ``yaw_study.csv`` (when the
   yaw study ran), ``trajectory.png`` and ``trajectory_closed_loop.png``.
-- ``{data_root}/seg/night/metrics.json``, ``{data_root}/track_adapted/<site>/metrics.json``: the
-  night adaptation and its second pass (``adaptation=True``).
 - ``{data_root}/timings/*.json``: stage wall times.
 
 A missing input names the stage that should have made it.
@@ -36,10 +34,8 @@ PRODUCER = {
     "twin": "twin",
     "loc": "localize",
     "map": "reconstruct/fuse",
-    "seg": "teacher/student/adapt",
+    "seg": "teacher/student",
     "track": "track",
-    "loc_adapted": "localize_adapted",
-    "track_adapted": "track_adapted",
     "timings": "any stage",
 }
 
@@ -62,16 +58,9 @@ def _read_any(path: Path) -> dict:
 
 
 def evaluate_pipeline(
-    conf: dict | None,
-    sites: list[str],
-    out_dir: str | Path,
-    data_root: str | Path = "data",
-    adaptation: bool = True,
+    conf: dict | None, sites: list[str], out_dir: str | Path, data_root: str | Path = "data"
 ) -> Path:
-    """Build the report from the pipeline's outputs; returns ``out_dir``.
-
-    ``adaptation``: the adapt stages ran, so report the second pass (their outputs are required).
-    """
+    """Build the report from the pipeline's outputs; returns ``out_dir``."""
     root = Path(data_root)
     results: dict[str, report.SiteResult] = {}
     for site in sites:
@@ -123,22 +112,7 @@ def evaluate_pipeline(
     }
     if timings:
         extras["timings"] = timings
-    adapted = None
-    if adaptation:
-        night = json.loads(_need(root / "seg" / "night" / "metrics.json", root).read_text())
-        adapted = {}
-        for site in sites:
-            if site not in night.get("sites", {}):
-                raise ValueError(f"{root}/seg/night/metrics.json has no site {site!r}")
-            second = json.loads(
-                _need(root / "track_adapted" / site / "metrics.json", root).read_text()
-            )
-            adapted[site] = report.AdaptationResult(
-                segmentation=night["sites"][site],
-                first=tracking[site].comparison,
-                adapted=pd.DataFrame(second.get("comparison") or []),
-            )
-    return report.main(conf, results, seg, extras, out_dir, tracking=tracking, adaptation=adapted)
+    return report.main(conf, results, seg, extras, out_dir, tracking=tracking)
 
 
 def read_tracking(track_dir: Path, data_root: Path) -> report.TrackingResult:
