@@ -116,7 +116,11 @@ def adapt_students(
     Returns:
         The ``metrics.json`` content.
     """
-    c = merge_conf(default_conf, conf, "adapt")
+    user = dict(conf or {})
+    train_over = user.pop("train", None) or {}  # checked against the trainer's keys below
+    c = merge_conf(default_conf, user, "adapt")
+    c["train"] = {**default_conf["train"], **train_over}
+    train.resolve_conf(c["preset"], c["train"])  # an unknown training key fails before any work
     folds = check_folds(folds, list(sites))
     out = Path(out_dir)
     tmp = out.with_name(out.name + ".partial")

@@ -129,3 +129,11 @@ def test_a_frame_with_nan_attitude_is_dropped_with_its_reason(tiny_site, oracle_
     assert {"frame_id": fid, "reason": "non-finite attitude or height"} in s["dropped"]
     assert s["frames_used"] == len(frames) - 1
     assert not (tmp_path / "set" / "images" / f"{fid}.png").exists()
+
+
+def test_an_unknown_training_key_fails_before_any_work(tmp_path):
+    from lightsout.adapt.stage import adapt_students
+
+    with pytest.raises(ConfigError, match="nope"):
+        adapt_students({"train": {"nope": 1}}, {"a": {}, "b": {}}, [["a"], ["b"]], "x.pt", tmp_path)
+    assert not any(tmp_path.iterdir())
