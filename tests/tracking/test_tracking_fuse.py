@@ -99,7 +99,8 @@ class TestFuse:
 
 class TestConsistency:
     @pytest.fixture(scope="class")
-    def matched(self):
+    @classmethod
+    def matched(cls):
         """Prior drift and fix noise exactly as the filter models them."""
         rng = np.random.default_rng(1)
         truth = constant_velocity_track(200)
