@@ -1,6 +1,7 @@
 """Night adaptation (beyond the paper): the student fine-tuned on night frames labelled by the map.
 
 Modules: ``render`` (the semantic map rendered into a camera at a pose), ``night_set`` (a night
-flight's supervision set from the map at its confidently tracked poses), ``stage`` (pipeline glue:
-held-out folds of sites, training, scores, recording). See docs/segmentation.md.
+flight's supervision set from the map at its confidently tracked poses), ``stage`` (several sites:
+held-out folds, training, scores, recording; run by tools/adapt_pass.py). See
+docs/segmentation.md, section 5: measured, and not a stage of the default pipeline.
 """
