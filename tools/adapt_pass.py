@@ -5,7 +5,7 @@ fused maps, the first pass's closed-loop tracks and the day student), then for e
 ``localize`` and ``track`` stages' code again with that site's held-out adapted student and its
 confusion matrix, with the ``localize.conf`` and ``track.conf`` sections of ``params.yaml``
 (ablations, yaw study and recordings off). It prints the report's night adaptation table
-(first pass against second, ``lightsout.evaluation.report.adaptation_section``) and writes it
+(first pass against second, ``lightsout.adapt.summary.adaptation_section``) and writes it
 with its metrics to ``OUT/adaptation.md`` and ``OUT/metrics.json``. docs/segmentation.md, "Night
 adaptation", has the figures and why this is not a pipeline stage. Example::
 
@@ -23,8 +23,8 @@ import yaml
 
 from lightsout import setup_logging
 from lightsout.adapt import stage
+from lightsout.adapt.summary import AdaptationResult, adaptation_section
 from lightsout.config import jsonable, merge_conf
-from lightsout.evaluation.report import AdaptationResult, adaptation_section
 from lightsout.localization import localize
 from lightsout.localization.stage import localize_flight
 from lightsout.tracking import fuse_track

@@ -5,9 +5,7 @@
 - ``report.md``: Table II (raw and bias-corrected, gated), Table III, the ablations, the
   segmentation tables, the map summary, each beside the paper's figures, and the tracking section
   (beyond the paper, ``tracking_section``): per site drift only / fixes only (the paper) / fused /
-  closed loop side by side, the yaw-injection study and the trajectory plots; and, where given,
-  the night adaptation section (``adaptation_section``, which ``tools/adapt_pass.py`` also
-  prints): the first pass against the second with the night-adapted student, per site.
+  closed loop side by side, the yaw-injection study and the trajectory plots.
 - ``metrics.json``: the headline numbers for ``dvc metrics show`` (``tracking``: per site and track
   RMSE_2D, median, % > 5 m, longest excursion; ``yaw_study``: per site and injected level).
 - ``plots/``: ``errors_<site>.csv`` (per-frame error and edge count, for ``dvc plots``),
@@ -301,72 +299,6 @@ def tracking_section(
     return lines, metrics, yaw_metrics, figures
 
 
-@dataclass
-class AdaptationResult:
-    """One site's night adaptation (``lightsout.adapt``) and both passes' tracks."""
-
-    segmentation: dict  # data/seg/night/metrics.json "sites"[site]
-    first: pd.DataFrame  # the first pass's track comparison (comparison.csv rows)
-    adapted: pd.DataFrame  # the same with the adapted student
-
-
-def adaptation_section(adaptation: Mapping[str, AdaptationResult]) -> tuple[list[str], dict]:
-    """The night adaptation section (beyond the paper): per site, first pass against second.
-
-    Returns:
-        (markdown lines, ``adaptation`` metrics {site: {metric: value}}).
-    """
-    rows, metrics = [], {}
-    for site, a in adaptation.items():
-        sg = a.segmentation
-        first, second = a.first.set_index("track"), a.adapted.set_index("track")
-        m = {
-            "frames_used": sg.get("frames_used"),
-            "map_labels_miou": _num(sg.get("map_labels_miou")),
-            "night_miou_day_student": _num(sg.get("night_miou_day_student")),
-            "night_miou_adapted": _num(sg.get("night_miou_adapted")),
-        }
-        cells = {}
-        for track, name in (("fixes_only", "fixes"), ("closed_loop", "closed_loop")):
-            for key in ("rmse_2d_m", "median_2d_m", "pct_gt_5m"):
-                for tag, comp in (("first", first), ("adapted", second)):
-                    v = comp[key][track] if track in comp.index else float("nan")
-                    m[f"{name}_{key}_{tag}"] = _num(v)
-            cells[name] = (
-                f"{_f(m[f'{name}_rmse_2d_m_first'])} / {_f(m[f'{name}_median_2d_m_first'])} -> "
-                f"{_f(m[f'{name}_rmse_2d_m_adapted'])} / {_f(m[f'{name}_median_2d_m_adapted'])}"
-            )
-        metrics[site] = m
-        trained = sg.get("trained_on_frames") or {}
-        rows.append({
-            "site": site,
-            "student trained on (frames)": ", ".join(f"{k} ({v})" for k, v in trained.items()),
-            "own frames labelled by the map": f"{sg.get('frames_used')} / {sg.get('frames_in_flight')}",
-            "map labels mIoU %": _f(100 * m["map_labels_miou"], 1),
-            "night mIoU %: day -> adapted": f"{_f(100 * m['night_miou_day_student'], 1)} -> "
-            f"{_f(100 * m['night_miou_adapted'], 1)}",
-            "fixes RMSE / median (m)": cells["fixes"],
-            "closed loop RMSE / median (m)": cells["closed_loop"],
-            "closed loop % > 5 m": f"{_f(m['closed_loop_pct_gt_5m_first'], 1)} -> "
-            f"{_f(m['closed_loop_pct_gt_5m_adapted'], 1)}",
-        })  # fmt: skip
-    lines = [
-        "## Night adaptation: the student fine-tuned on map-labelled night frames (beyond the paper)",
-        "",
-        "The semantic map, rendered at the first pass's confident closed-loop poses, labels night "
-        "frames; the day student is fine-tuned on them (`lightsout.adapt`, docs/segmentation.md). "
-        "A site's student learned only from the *other* folds' night flights, so its night mIoU "
-        "(against the true labels) and the second pass (the same localiser and filter with that "
-        "student and its confusion matrix) are held out. *Map labels mIoU*: the site's own map "
-        "labels at its tracked poses against the truth (what the other fold's student learns "
-        "from this site). The first pass is the pipeline's `track` stage.",
-        "",
-        pd.DataFrame(rows).to_markdown(index=False, disable_numparse=True),
-        "",
-    ]
-    return lines, metrics
-
-
 def _fmt_table(df: pd.DataFrame, digits: int = 3) -> str:
     return df.to_markdown(index=False, floatfmt=f".{digits}f")
 
@@ -503,7 +435,6 @@ def main(
     extras: Mapping[str, dict],
     out_dir: str | Path,
     tracking: Mapping[str, TrackingResult] | None = None,
-    adaptation: Mapping[str, AdaptationResult] | None = None,
 ) -> Path:
     """Write the report (see module docstring).
 
@@ -517,8 +448,6 @@ def main(
         out_dir: output folder (rewritten whole).
         tracking: site -> ``TrackingResult`` (the track stage's outputs), reported by
             ``tracking_section``; None or empty = no tracking section.
-        adaptation: site -> ``AdaptationResult`` (the adapt stages), reported by
-            ``adaptation_section``; None or empty = no such section.
     """
     c = merge_conf(default_conf, conf, "evaluate")
     out = Path(out_dir)
@@ -737,10 +666,6 @@ def main(
         metrics["tracking"] = t_metrics
         if y_metrics:
             metrics["yaw_study"] = y_metrics
-    if adaptation:
-        a_lines, a_metrics = adaptation_section(adaptation)
-        lines += a_lines
-        metrics["adaptation"] = a_metrics
     figs = sorted(p.name for p in (out / "plots").glob("*.png") if p.name not in embedded)
     lines += ["## Figures", ""] + [f"![{f}](plots/{f})" for f in figs] + [""]
     (out / "report.md").write_text("\n".join(lines))

@@ -177,7 +177,7 @@ def test_evo_ape_matches_an_independent_rmse(tmp_path):
 
 
 def test_adaptation_section_puts_each_pass_in_its_column():
-    from lightsout.evaluation.report import AdaptationResult, adaptation_section
+    from lightsout.adapt.summary import AdaptationResult, adaptation_section
 
     rng = np.random.default_rng(3)
     first, second = _comparison(rng), _comparison(rng)
