@@ -6,6 +6,7 @@ Modules, one per step (hloc-style ``main(conf, inputs..., out_dir, overwrite=Fal
   twin flights) with their mapping tables onto the eight classes of ``lightsout.taxonomy``, tiling,
   and the torch dataset over an aggregated folder.
 - ``aggregate``: sources -> 512x512 tiles + manifest (the teacher's training set).
+- ``nets``: the networks, written out (DeepLabV3+ over MiT-B0...B5, MobileNetV2, ResNet-18).
 - ``models``: DeepLabV3+ presets (``mit_b5`` as in the paper, small CPU presets).
 - ``train``: Adam + class-weighted cross-entropy, best-val checkpoint, resume, bf16/AMP, DDP.
 - ``metrics``: per-class precision/recall/F1/IoU (the paper's Table III) and confusion matrices.

@@ -20,8 +20,10 @@ Onboard errors (``ONBOARD_DEFAULTS``), justified from sensor specifications:
   minutes; we draw a per-flight bias (0.5 m), a random walk (0.3 m over the flight) and white noise
   (0.1 m).
 - VIO prior: monocular VIO drifts 1-3% of the distance flown (the paper's figure); we integrate the
-  true increments with a scale error and a heading drift plus a random walk, then scale the error so
-  the final drift is a uniform draw in ``vio_drift_fraction``.
+  true increments with a scale error, a heading drift and random walk, and white noise of 2% of each
+  step, then set the final drift to a uniform draw in ``vio_drift_fraction`` with a linear ramp in
+  the distance flown and one overall scale (``vio_prior``), which keeps the step-to-step error the
+  odometry's own.
 """
 
 from __future__ import annotations
@@ -44,6 +46,10 @@ ONBOARD_DEFAULTS = {
     "vio_drift_fraction": [0.01, 0.03],
     "speed_mps": 8.0,
 }
+
+
+# the drift at which ``vio_prior``'s natural error is drawn, before it is scaled to the drift asked for
+VIO_REFERENCE_DRIFT = 0.02
 
 
 class FlightPlanError(ValueError):
@@ -207,21 +213,35 @@ def onboard_height(z_true: np.ndarray, conf: dict, rng: np.random.Generator) -> 
 def vio_prior(
     xy_true: np.ndarray, conf: dict, rng: np.random.Generator
 ) -> tuple[np.ndarray, float]:
-    """A drifting VIO-like position prior. Returns the prior (N, 2) and the drift fraction drawn."""
+    """A drifting VIO-like position prior. Returns the prior (N, 2) and the drift fraction drawn.
+
+    The true increments are integrated with a scale error (1%, 1 sigma), a heading drift (1e-5 rad
+    per metre: 1.7 deg after 3 km) and random walk (0.002 rad per step), and white noise of 2% of
+    each step per axis: the odometry's natural error at the reference drift ``VIO_REFERENCE_DRIFT``. A linear ramp in the
+    distance flown then sets the error's end to exactly the reference drift times the distance,
+    in the direction the natural error ended in, and the whole error is scaled by
+    ``drift / VIO_REFERENCE_DRIFT``. So the final drift is exactly the fraction drawn, and the
+    prior's error from one step to the next stays the odometry's own (a few % of the step), where
+    scaling the natural error to its end would amplify it on a flight whose error happens to end
+    small (a loop that comes back near its start).
+    """
     inc = np.diff(xy_true, axis=0)
     dist = np.concatenate([[0], np.cumsum(np.linalg.norm(inc, axis=1))])
     scale = rng.normal(0, 0.01)
-    yaw_rate = rng.normal(0, 0.002)  # rad per metre
+    yaw_rate = rng.normal(0, 1e-5)  # rad per metre
     heading_err = yaw_rate * dist[1:] + np.cumsum(rng.normal(0, 0.002, len(inc)))
     c, s = np.cos(heading_err), np.sin(heading_err)
     est_inc = (1 + scale) * np.stack(
         [c * inc[:, 0] - s * inc[:, 1], s * inc[:, 0] + c * inc[:, 1]], -1
     )
     est_inc += rng.normal(0, 0.02, est_inc.shape) * np.linalg.norm(inc, axis=1, keepdims=True)
-    prior = xy_true[0] + np.concatenate([[[0.0, 0.0]], np.cumsum(est_inc, axis=0)])
+    natural = np.concatenate([[[0.0, 0.0]], np.cumsum(est_inc - inc, axis=0)])
     frac = float(rng.uniform(*conf["vio_drift_fraction"]))
-    err = prior - xy_true
-    end = float(np.linalg.norm(err[-1]))
-    if dist[-1] > 0 and end > 1e-9:
-        err *= frac * dist[-1] / end
+    total = float(dist[-1])
+    if total <= 0:
+        return xy_true.copy(), frac
+    end = float(np.linalg.norm(natural[-1]))
+    direction = natural[-1] / end if end > 1e-9 else np.array([1.0, 0.0])
+    ramp = (dist / total)[:, None] * (VIO_REFERENCE_DRIFT * total * direction - natural[-1])
+    err = (natural + ramp) * (frac / VIO_REFERENCE_DRIFT)
     return xy_true + err, frac
