@@ -36,14 +36,17 @@ localize:
     huber_4px_10px: {loss: {huber_delta_px: 4.0, clamp_px: 10.0}}
 track:
   conf:
-    # estimate the odometry's heading offset and scale error too (an EKF on x, y, psi, s): the
-    # prior's drift is mostly those two (docs/tracking.md, "bias states")
-    # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: the twin's night priors
-    # err by 0.055 per metre per axis (RMS over all four sites' steps, printed by tools/ab_fuse.py;
-    # the library default 0.03 is the paper's 1-3% drift); a real flight takes its VIO's figure
+    # vio_bias_states: false: position only. The twin's prior (session 8) drifts smoothly, not
+    # mostly by heading and scale, and the heading/scale EKF (true until session 7) lost to the
+    # position-only filter on every site (docs/tracking.md, "Session 8"); a real VIO whose drift is
+    # mostly heading may want it on
+    # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: the twin's VIO model
+    # errs 0.028 per metre per axis (RMS over 200 seeds on the default night paths,
+    # tools/prior_roughness.py), the library default 0.03 (the paper's 1-3% drift); a real flight
+    # takes its VIO's figure
     # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
-    # 6); on pier the track sat 12-14 m off for the three frames more that six took (docs/tracking.md)
-    filter: {vio_bias_states: true, drift_per_m: 0.055, reacquire_n: 3}
+    # 6); on session 6's pier the track sat 12-14 m off for the three frames more that six took
+    filter: {vio_bias_states: false, drift_per_m: 0.03, reacquire_n: 3}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     closed_loop: {enabled: true, yaw: {enabled: false}}
