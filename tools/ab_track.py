@@ -3,7 +3,9 @@
 For each site this calls ``lightsout.tracking.fuse_track.main`` exactly as the ``track`` stage does
 (its fixes, night flight, map, student class maps and confusion matrix, the ``track`` section of
 ``params.yaml``), with optional JSON overrides merged on top, and prints RMSE_2D / median of the
-fused and the closed-loop tracks from ``comparison.csv``. The yaw study and the recording are
+fused and the closed-loop tracks from ``comparison.csv``, and the closed loop's NEES against the
+truth (``lightsout.tracking.fuse.consistency``: mean, and the fraction of frames beyond the
+chi-square(2) 99% bound; 2 and about 0.01 for a consistent filter). The yaw study and the recording are
 switched off (they do not change the tracks). Use it to A/B the tracking code or its settings
 without rerunning the pipeline; the run's own ``data/track/<site>/comparison.csv`` is the
 baseline. Example (docs/tracking.md)::
@@ -21,7 +23,9 @@ import pandas as pd
 import yaml
 
 from lightsout.config import merge_conf
+from lightsout.flight import read_flight
 from lightsout.tracking import fuse_track
+from lightsout.tracking.fuse import consistency
 
 
 def main() -> None:
@@ -56,6 +60,14 @@ def main() -> None:
                 if track in cmp.index:
                     r = cmp.loc[track]
                     cell.append(f"{track} {r.rmse_2d_m:.2f}/{r.median_2d_m:.2f}")
+            loop = out / "closed_loop.csv"
+            if loop.exists():
+                truth = read_flight(d / "twin" / site / "flights" / "night").truth
+                track = pd.read_csv(loop, dtype={"frame_id": str})
+                c = consistency(track, truth)  # its NEES needs no gate
+                cell.append(
+                    f"NEES {c['nees_mean']:.2f}, {100 * c['nees_frac_above_99']:.0f}% > 99%"
+                )
             cells.append(" ".join(cell))
         print(f"{text}: " + " | ".join(cells), flush=True)
 

@@ -22,10 +22,10 @@ the true increments integrated with a random scale error, heading drift and rand
 noise, its end set by a linear ramp in the distance flown, and the whole error scaled so that after
 the whole flight it is exactly ``drift_per_m`` times the distance flown (the twin's
 ``vio_drift_fraction``). From one step to the next it errs by the odometry's own few per cent of
-the step (``tools/prior_roughness.py``; docs/twin.md). On top of it: the track is turned clockwise (seen from above,
-the sense of DJI yaw) by ``heading_bias_deg`` about the start, the start is moved by
-``start_offset_m`` (east, north), and white noise of ``noise_m`` (per axis, 1 sigma) is added per
-frame. The prior is integrated in ``frames.csv`` row order (ingest sorts by time).
+the step (``tools/prior_roughness.py``; docs/twin.md). On top of it: the track is turned clockwise
+(seen from above, the sense of DJI yaw) by ``heading_bias_deg`` about the start, the start is
+moved by ``start_offset_m`` (east, north), and white noise of ``noise_m`` (per axis, 1 sigma) is
+added per frame. The prior is integrated in ``frames.csv`` row order (ingest sorts by time).
 
 Config keys (``default_conf``):
 
