@@ -217,9 +217,9 @@ def vio_prior(
 
     The true increments are integrated with a scale error (1%, 1 sigma), a heading drift (1e-5 rad
     per metre: 1.7 deg after 3 km) and random walk (0.002 rad per step), and white noise of 2% of
-    each step per axis: the odometry's natural error at the reference drift
-    ``VIO_REFERENCE_DRIFT``. A linear ramp in the distance flown then sets the error's end to
-    exactly the reference drift times the distance, in the direction the natural error ended in, and the whole error is scaled by
+    each step per axis: the odometry's natural error at the reference drift ``VIO_REFERENCE_DRIFT``. A linear ramp in the
+    distance flown then sets the error's end to exactly the reference drift times the distance,
+    in the direction the natural error ended in, and the whole error is scaled by
     ``drift / VIO_REFERENCE_DRIFT``. So the final drift is exactly the fraction drawn, and the
     prior's error from one step to the next stays the odometry's own (a few % of the step), where
     scaling the natural error to its end would amplify it on a flight whose error happens to end
