@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from ..evaluation.report import _f, _num
+from ..evaluation.report import cell, finite_or_nan
 
 
 @dataclass
@@ -35,19 +35,19 @@ def adaptation_section(adaptation: Mapping[str, AdaptationResult]) -> tuple[list
         first, second = a.first.set_index("track"), a.adapted.set_index("track")
         m = {
             "frames_used": sg.get("frames_used"),
-            "map_labels_miou": _num(sg.get("map_labels_miou")),
-            "night_miou_day_student": _num(sg.get("night_miou_day_student")),
-            "night_miou_adapted": _num(sg.get("night_miou_adapted")),
+            "map_labels_miou": finite_or_nan(sg.get("map_labels_miou")),
+            "night_miou_day_student": finite_or_nan(sg.get("night_miou_day_student")),
+            "night_miou_adapted": finite_or_nan(sg.get("night_miou_adapted")),
         }
         cells = {}
         for track, name in (("fixes_only", "fixes"), ("closed_loop", "closed_loop")):
             for key in ("rmse_2d_m", "median_2d_m", "pct_gt_5m"):
                 for tag, comp in (("first", first), ("adapted", second)):
                     v = comp[key][track] if track in comp.index else float("nan")
-                    m[f"{name}_{key}_{tag}"] = _num(v)
+                    m[f"{name}_{key}_{tag}"] = finite_or_nan(v)
             cells[name] = (
-                f"{_f(m[f'{name}_rmse_2d_m_first'])} / {_f(m[f'{name}_median_2d_m_first'])} -> "
-                f"{_f(m[f'{name}_rmse_2d_m_adapted'])} / {_f(m[f'{name}_median_2d_m_adapted'])}"
+                f"{cell(m[f'{name}_rmse_2d_m_first'])} / {cell(m[f'{name}_median_2d_m_first'])} -> "
+                f"{cell(m[f'{name}_rmse_2d_m_adapted'])} / {cell(m[f'{name}_median_2d_m_adapted'])}"
             )
         metrics[site] = m
         trained = sg.get("trained_on_frames") or {}
@@ -55,13 +55,13 @@ def adaptation_section(adaptation: Mapping[str, AdaptationResult]) -> tuple[list
             "site": site,
             "student trained on (frames)": ", ".join(f"{k} ({v})" for k, v in trained.items()),
             "own frames labelled by the map": f"{sg.get('frames_used')} / {sg.get('frames_in_flight')}",
-            "map labels mIoU %": _f(100 * m["map_labels_miou"], 1),
-            "night mIoU %: day -> adapted": f"{_f(100 * m['night_miou_day_student'], 1)} -> "
-            f"{_f(100 * m['night_miou_adapted'], 1)}",
+            "map labels mIoU %": cell(100 * m["map_labels_miou"], 1),
+            "night mIoU %: day -> adapted": f"{cell(100 * m['night_miou_day_student'], 1)} -> "
+            f"{cell(100 * m['night_miou_adapted'], 1)}",
             "fixes RMSE / median (m)": cells["fixes"],
             "closed loop RMSE / median (m)": cells["closed_loop"],
-            "closed loop % > 5 m": f"{_f(m['closed_loop_pct_gt_5m_first'], 1)} -> "
-            f"{_f(m['closed_loop_pct_gt_5m_adapted'], 1)}",
+            "closed loop % > 5 m": f"{cell(m['closed_loop_pct_gt_5m_first'], 1)} -> "
+            f"{cell(m['closed_loop_pct_gt_5m_adapted'], 1)}",
         })  # fmt: skip
     lines = [
         "## Night adaptation: the student fine-tuned on map-labelled night frames (beyond the paper)",

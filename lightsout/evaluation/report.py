@@ -135,13 +135,14 @@ TRACK_METRICS = {
 }
 
 
-def _num(v) -> float:
+def finite_or_nan(v) -> float:
+    """A float, NaN for None or a non-finite value."""
     return float(v) if v is not None and np.isfinite(float(v)) else float("nan")
 
 
-def _f(v, digits: int = 2) -> str:
+def cell(v, digits: int = 2) -> str:
     """A number for a report cell; "n/a" when there is none (e.g. no frame had a position)."""
-    v = _num(v)
+    v = finite_or_nan(v)
     return "n/a" if not np.isfinite(v) else f"{v:.{digits}f}"
 
 
@@ -181,7 +182,7 @@ def tracking_section(
         summary.append(
             {"site": site}
             | {
-                label: f"{_f(comp.rmse_2d_m[t])} / {_f(comp.median_2d_m[t])}"
+                label: f"{cell(comp.rmse_2d_m[t])} / {cell(comp.median_2d_m[t])}"
                 if t in comp.index
                 else "not run"
                 for t, label in TRACK_LABELS.items()
@@ -204,18 +205,18 @@ def tracking_section(
         for t in tracks:
             r = comp.loc[t]
             frames, metres = (
-                _num(r.get("longest_excursion_frames")),
-                _num(r.get("longest_excursion_m")),
+                finite_or_nan(r.get("longest_excursion_frames")),
+                finite_or_nan(r.get("longest_excursion_m")),
             )
             table[TRACK_LABELS[t]] = [
-                _f(r.get("rmse_2d_m")),
-                _f(r.get("median_2d_m")),
-                _f(r.get("pct_gt_5m"), 1),
-                f"{_f(frames, 0)} / {_f(metres, 1)}",
-                _f(r.get("coverage")),
+                cell(r.get("rmse_2d_m")),
+                cell(r.get("median_2d_m")),
+                cell(r.get("pct_gt_5m"), 1),
+                f"{cell(frames, 0)} / {cell(metres, 1)}",
+                cell(r.get("coverage")),
             ]
             metrics[site][t] = {
-                k: _num(r.get(k))
+                k: finite_or_nan(r.get(k))
                 for k in (
                     "rmse_2d_m",
                     "median_2d_m",
@@ -237,8 +238,8 @@ def tracking_section(
             dec = ", ".join(f"{k} {v}" for k, v in cl.get("decision_counts", {}).items() if v)
             lines += [
                 f"Closed loop: filter decisions {dec}; search radius "
-                f"{_num(rad.get('min')):.1f} / {_num(rad.get('median')):.1f} / "
-                f"{_num(rad.get('max')):.1f} m (min / median / max); "
+                f"{finite_or_nan(rad.get('min')):.1f} / {finite_or_nan(rad.get('median')):.1f} / "
+                f"{finite_or_nan(rad.get('max')):.1f} m (min / median / max); "
                 f"{cl.get('dead_reckoning_frames', 0)} frames in dead reckoning.",
                 "",
             ]
@@ -256,28 +257,28 @@ def tracking_section(
                 if not {"translation", "yaw"} <= set(g.index):
                     raise ValueError(f"{site}: yaw study level {lv} lacks a translation/yaw row")
                 tr_, yw = g.loc["translation"], g.loc["yaw"]
-                cost = _num(yw.time_ms_median) / _num(tr_.time_ms_median)
+                cost = finite_or_nan(yw.time_ms_median) / finite_or_nan(tr_.time_ms_median)
                 rows.append(
                     {
                         "injected yaw (deg)": f"{lv:g}",
                         "frames (ok: translation / yaw)": f"{int(yw.n_frames)} "
                         f"({int(tr_.n_ok)} / {int(yw.n_ok)})",
-                        "translation only: RMSE_2D / median (m)": f"{_f(tr_.rmse_2d_m)} / "
-                        f"{_f(tr_.median_2d_m)}",
-                        "translation only: % > 5 m": _f(tr_.pct_gt_5m, 1),
-                        "yaw search: RMSE_2D / median (m)": f"{_f(yw.rmse_2d_m)} / "
-                        f"{_f(yw.median_2d_m)}",
-                        "yaw search: % > 5 m": _f(yw.pct_gt_5m, 1),
-                        "remaining yaw error, median (deg)": _f(yw.yaw_residual_median_deg),
-                        "cost factor (x)": _f(cost, 1),
+                        "translation only: RMSE_2D / median (m)": f"{cell(tr_.rmse_2d_m)} / "
+                        f"{cell(tr_.median_2d_m)}",
+                        "translation only: % > 5 m": cell(tr_.pct_gt_5m, 1),
+                        "yaw search: RMSE_2D / median (m)": f"{cell(yw.rmse_2d_m)} / "
+                        f"{cell(yw.median_2d_m)}",
+                        "yaw search: % > 5 m": cell(yw.pct_gt_5m, 1),
+                        "remaining yaw error, median (deg)": cell(yw.yaw_residual_median_deg),
+                        "cost factor (x)": cell(cost, 1),
                     }
                 )
                 yaw_metrics[site][f"{lv:g}deg"] = {
-                    "translation_rmse_2d_m": _num(tr_.rmse_2d_m),
-                    "translation_median_2d_m": _num(tr_.median_2d_m),
-                    "yaw_rmse_2d_m": _num(yw.rmse_2d_m),
-                    "yaw_median_2d_m": _num(yw.median_2d_m),
-                    "yaw_residual_median_deg": _num(yw.yaw_residual_median_deg),
+                    "translation_rmse_2d_m": finite_or_nan(tr_.rmse_2d_m),
+                    "translation_median_2d_m": finite_or_nan(tr_.median_2d_m),
+                    "yaw_rmse_2d_m": finite_or_nan(yw.rmse_2d_m),
+                    "yaw_median_2d_m": finite_or_nan(yw.median_2d_m),
+                    "yaw_residual_median_deg": finite_or_nan(yw.yaw_residual_median_deg),
                     "cost_factor": cost,
                 }
             lines += [
@@ -529,7 +530,7 @@ def main(
         "",
     ]
     evo_rows = [
-        f"| {n} | {m['frames']} | {_f(m['rmse_2d'], 3)} | {_f(m['evo_ape_rmse'], 3)} |"
+        f"| {n} | {m['frames']} | {cell(m['rmse_2d'], 3)} | {cell(m['evo_ape_rmse'], 3)} |"
         for n, m in metrics["localisation"].items()
     ]
     lines += [

@@ -4,7 +4,7 @@
 
 - ``preset``: one of ``SITE_PRESETS`` (pier, vic, city, west).
 - ``scale``: one of ``SCALES`` (tiny, default, paper); ``scale_overrides`` changes single keys of it.
-- ``seed``: everything (layout, flights, sensor noise) follows from it.
+- ``seed``: everything (layout, flights, sensor noise) follows from it and the preset.
 - ``preset_overrides``: layout knobs of the preset (see ``presets.py``).
 - ``thermal``, ``rgb``: sensor/appearance knobs (``render.THERMAL_DEFAULTS``, ``render.RGB_DEFAULTS``).
 - ``onboard``: onboard sensor errors (``flights.ONBOARD_DEFAULTS``).
@@ -24,6 +24,7 @@ import json
 import logging
 import shutil
 import time
+import zlib
 from pathlib import Path
 
 import cv2
@@ -122,7 +123,11 @@ def main(conf: dict | None, out_dir: str | Path, overwrite: bool = False) -> Pat
     day, night = World(site, night=False), World(site, night=True)
     t_site = time.perf_counter() - t0
     cams = cameras_for(c["_scale"])
-    rng = np.random.default_rng(c["seed"] + 1000)
+    # The pairs' and night flights' routes and every onboard error are drawn from this stream.
+    # The preset is mixed in so that the sites of one seed fly different routes with different
+    # drifts: seeded by the seed alone (until session 9), all four default sites drew the same
+    # VIO drift fraction (1.26 %) and night routes of one shape.
+    rng = np.random.default_rng([c["seed"] + 1000, zlib.crc32(c["preset"].encode())])
     half = site.extent_m / 2
     z_takeoff = float(site.ground_height(np.array([0.0]), np.array([0.0]))[0])
     agl_night = c["night_agl_m"] or c["_preset"]["night_agl_m"]

@@ -49,6 +49,19 @@ class TestGeneration:
         assert _digest(a) == _digest(b)
         assert _digest(a) != _digest(c)
 
+    def test_presets_of_one_seed_fly_their_own_routes_and_drifts(self, tmp_path):
+        # Same seed, same night altitude, same extent: only the preset differs. Seeded by the seed
+        # alone, the two night flights had the same route and the same VIO drift fraction.
+        kw = {"scale": "tiny", "scale_overrides": MINI, "recording": False, "night_agl_m": 120.0}
+        nights = [
+            read_flight(generate_site(tmp_path / p, preset=p, seed=3, **kw) / "flights" / "night")
+            for p in ("vic", "city")
+        ]
+        (a, b) = (n.truth[["x_m", "y_m"]].to_numpy() for n in nights)
+        assert a.shape == b.shape and not np.allclose(a, b, atol=1.0)
+        fa, fb = (n.meta["vio_drift_fraction"] for n in nights)
+        assert 0.01 <= fa <= 0.03 and 0.01 <= fb <= 0.03 and fa != fb
+
     def test_layout(self, tiny_site):
         site = load_site(tiny_site)
         types = {o["type"] for o in site.objects}
