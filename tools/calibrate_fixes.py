@@ -6,10 +6,12 @@ fraction of a metre. This script takes the ``ok`` fixes of every site's
 ``data/loc/<site>/estimates.csv``, fits on the even frames the isotropic sigma that, added to each
 covariance, puts the median squared Mahalanobis distance at chi^2_2's median (2 ln 2), and prints
 the fraction of the odd frames' errors inside the 1- and 2-sigma ellipses (39% and 86% if
-calibrated), per site, before and after. It reads the covariances as written, so run it on a run
-made with ``model_sigma_m: 0`` (or subtract the value used). Example (docs/localization.md)::
+calibrated), per site, before and after. The covariances as written include the run's own
+``model_sigma_m``: ``--used-sigma`` subtracts it first (``params`` reads it from the run's
+``params.yaml``, ``localize.conf.model_sigma_m``). Examples (docs/localization.md)::
 
-    python tools/calibrate_fixes.py --data data
+    python tools/calibrate_fixes.py --data data --used-sigma 0       # a run made with model_sigma_m 0
+    python tools/calibrate_fixes.py --data data --used-sigma params  # the default pipeline's run
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import yaml
 from scipy.optimize import brentq
 
 
@@ -30,7 +33,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path("data"), help="the pipeline's data folder")
     ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
+    ap.add_argument(
+        "--used-sigma",
+        default="params",
+        help="model_sigma_m the run used (metres), or 'params' to read it from --params",
+    )
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     args = ap.parse_args()
+    if args.used_sigma == "params":
+        conf = yaml.safe_load(args.params.read_text())["localize"]["conf"]
+        used = float(conf.get("model_sigma_m", 0.0))
+    else:
+        used = float(args.used_sigma)
+    print(f"subtracting the run's own model_sigma_m {used:.3f} from every covariance")
     tables = []
     for site in args.sites:
         t = pd.read_csv(args.data / "loc" / site / "estimates.csv", dtype={"frame_id": str})
@@ -39,6 +54,7 @@ def main() -> None:
     fixes = fixes[(fixes.status == "ok") & fixes.cov_xx.notna() & fixes.error_m.notna()]
     err = fixes[["x_m", "y_m"]].to_numpy() - fixes[["truth_x_m", "truth_y_m"]].to_numpy()
     cov = fixes[["cov_xx", "cov_xy", "cov_xy", "cov_yy"]].to_numpy().reshape(-1, 2, 2)
+    cov = cov - used * used * np.eye(2)
     train = fixes.k.to_numpy() % 2 == 0
     target = 2 * np.log(2)
     if np.median(_mahalanobis2(err[train], cov[train], 0.0)) <= target:

@@ -25,10 +25,16 @@ Configuration (``default_conf``; presets in ``confs``):
     min_registered_fraction: fewer registered images than this fraction of the input is an error.
     min_num_matches, init_min_num_inliers, abs_pose_min_num_inliers: COLMAP mapper thresholds
         (lower them for small or weakly textured images).
-    num_threads, seed: fixed for reproducibility. With more than one thread pycolmap's feature
-        extraction, matching and mapping are not bit-identical between runs (measured on the twin:
-        same images, different points and camera centres), so the default is 1: a run's map, and
-        every localisation figure after it, is then the same each time.
+    num_threads, seed: matching and mapping threads, and the random seed, fixed for
+        reproducibility. With more than one thread pycolmap's two-view geometric verification and
+        mapping are not bit-identical between runs (measured on the twin: same images, different
+        points and camera centres), so the default is 1: a run's map, and every localisation
+        figure after it, is then the same each time.
+    extraction_threads: SIFT extraction threads (-1 = every core). The images are imported into
+        the database in the given order first, so each keeps the id one thread would give it, and
+        the database after extraction is bit-identical to one thread's (measured on the default
+        twin's 63 pier images: every table equal with 1 and 2 threads, 42 s against 22 s). Without
+        that import the ids followed the order in which threads finished.
     georeference: overrides of ``georeference.default_conf``.
     pose_source: ``sfm`` (incremental mapping, then the Sim3 to GPS) or ``priors`` (triangulate
         with the flight's RTK positions and gimbal attitude as fixed poses: for weakly textured
@@ -68,7 +74,8 @@ default_conf = {
     "min_num_matches": 15,
     "init_min_num_inliers": 100,
     "abs_pose_min_num_inliers": 30,
-    "num_threads": 1,  # 2 threads: ~1.5x faster, but not reproducible (see above)
+    "num_threads": 1,  # matching and mapping: 2 threads are not reproducible (see above)
+    "extraction_threads": -1,  # bit-identical to one thread (see above)
     "seed": 0,
     "assume_nadir": True,
     "pose_source": "sfm",
@@ -257,8 +264,15 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             reader.camera_params = ",".join(f"{p:.10g}" for p in params)
         else:
             reader.camera_model = conf["camera_model"]
+        # Import first, in the given order: image ids then do not depend on which extraction
+        # thread finishes first.
+        pycolmap.Database.open(str(db)).close()
+        pycolmap.import_images(
+            db, images.image_dir, camera_mode=pycolmap.CameraMode.SINGLE,
+            image_names=images.names, options=reader,
+        )  # fmt: skip
         ext = pycolmap.FeatureExtractionOptions()
-        ext.num_threads = int(conf["num_threads"])
+        ext.num_threads = int(conf["extraction_threads"])
         ext.max_image_size = int(conf["max_image_size"])
         ext.sift.max_num_features = int(conf["max_num_features"])
         pycolmap.extract_features(
