@@ -26,6 +26,11 @@ Configuration (``default_conf``; override with ``merge_conf``, unknown keys are 
   sets the value fitted on its own night frames, docs/localization.md).
 - ``final_level``: ``"climb"`` searches the last spacing by descent over 3x3 neighbourhoods from
   the previous level's best; ``"grid"`` evaluates its whole square (the paper's literal search).
+- ``climb_recentres``: a descent that reaches the edge of the area its level was prepared for
+  (the previous spacing times ``refine_half_width``, plus a step) prepares the level again about
+  where it stands and goes on, at most this many times. 0 stops it there, as before session 9:
+  its optimum then lacks a 3x3 neighbourhood and the frame is flagged "ambiguous" ("optimum on
+  the border of the final grid"; 10 of the default run's 60 vic frames at 175 m AGL).
 - ``subgrid``: refine the final grid optimum by a quadratic fit (also gives the Hessian).
 - ``backend``: ``"fast"`` or ``"reference"``; ``device``: torch device for the fast path;
   ``reverse``: the fast reverse term, ``"splat"`` (distance images of splatted points; blocks keep
@@ -79,6 +84,7 @@ default_conf: dict = {
     "max_std_m": 5.0,
     "subgrid": True,
     "final_level": "climb",
+    "climb_recentres": 2,
     "backend": "fast",
     "device": "cpu",
     "reverse": "splat",
@@ -252,6 +258,7 @@ def coarse_to_fine(
     spacings: list[float],
     refine_half_width: float,
     final_level: str = "grid",
+    recentres: int = 0,
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """Coarse-to-fine grid search over the square [-radius, radius]^2 around ``prior_xy``.
 
@@ -260,7 +267,10 @@ def coarse_to_fine(
     With ``final_level="climb"`` the last level is not a full grid but a descent at its spacing:
     the 3x3 neighbourhood of the current best is evaluated and the search moves to its best
     candidate until that is the centre (at most as far as the grid would reach, plus one step).
-    Candidates outside the region get an infinite loss.
+    Where the descent's neighbourhood reaches past that, ``recentres`` times at most it starts
+    again from where it stands, with a new area of the same size about it (``evaluate`` gets the
+    new centre, so a caller that prepares one problem per (level, centre) prepares it anew, and
+    only losses of the new area are compared). Candidates outside the region get an infinite loss.
 
     Args:
         evaluate: ``evaluate(level, centre (2,), half_width, cands (M, 2)) -> (M,) losses``; within
@@ -296,17 +306,24 @@ def coarse_to_fine(
     if final_level == "climb":
         lvl, step = len(spacings) - 1, spacings[-1]
         hw = (refine_half_width * spacings[-2] if len(spacings) > 1 else radius) + step
-        start, seen = centre.copy(), {}
-        for _ in range(int(np.ceil(hw / step)) + 1):
-            cands, _ = grid_around(centre, step, step)
-            keys = [tuple(np.round(c / step).astype(np.int64)) for c in cands]
-            new = [i for i, k in enumerate(keys) if k not in seen]
-            if new:
-                for i, v in zip(new, run(lvl, start, hw, cands[new], hw), strict=True):
-                    seen[keys[i]] = v
-            loss = np.array([seen[k] for k in keys])
-            best = int(np.argmin(loss))
-            if best == 4 or not np.isfinite(loss[best]):
+        for attempt in range(recentres + 1):
+            start, seen = centre.copy(), {}
+            for _ in range(int(np.ceil(hw / step)) + 1):
+                cands, _ = grid_around(centre, step, step)
+                keys = [tuple(np.round(c / step).astype(np.int64)) for c in cands]
+                new = [i for i, k in enumerate(keys) if k not in seen]
+                if new:
+                    for i, v in zip(new, run(lvl, start, hw, cands[new], hw), strict=True):
+                        seen[keys[i]] = v
+                loss = np.array([seen[k] for k in keys])
+                best = int(np.argmin(loss))
+                if best == 4 or not np.isfinite(loss[best]):
+                    break
+                centre = cands[best]
+            # stopped by the edge of its area (not by the region's): start again from here
+            clipped = np.any(np.abs(cands - start) > hw + 1e-9, axis=1)
+            clipped &= np.all(np.abs(cands - prior) <= radius + 1e-9, axis=1)
+            if attempt == recentres or not clipped.any() or (best == 4 and np.isfinite(loss).all()):
                 break
             centre = cands[best]
         surfaces.append((cands, loss, 3))
@@ -519,12 +536,13 @@ class Localizer:
             )
 
         def evaluate(lvl: int, centre: np.ndarray, hw: float, cands: np.ndarray) -> np.ndarray:
-            # one level problem (culling, thinning, edges, distance images) per level
-            if lvl not in losses:
+            # one level problem (culling, thinning, edges, distance images) per level and area
+            key = (lvl, *np.round(centre, 6).tolist(), hw)
+            if key not in losses:
                 prob = self._level(fr, R_cw, region, scales[lvl], centre, hw, 1.0 / px_per_m)
                 costs = full_costs if prob.edge_image is full_edges else None
-                losses[lvl] = self._loss(prob, costs)
-            res = losses[lvl](cands)
+                losses[key] = self._loss(prob, costs)
+            res = losses[key](cands)
             n_visible.update(zip(map(tuple, cands), res["n_visible"], strict=True))
             return res["loss"]
 
@@ -535,6 +553,7 @@ class Localizer:
             c["spacings_m"],
             c["refine_half_width"],
             c["final_level"],
+            int(c["climb_recentres"]),
         )
         cands, loss, n = surfaces[-1]
         best = int(np.argmin(loss))

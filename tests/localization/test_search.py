@@ -70,6 +70,39 @@ class TestCoarseToFine:
         prev_best = s[1][0][np.argmin(s[1][1])]
         assert np.abs(best - prev_best).max() <= 1.0 * 1.0 + 0.25 + 1e-9
 
+    def test_climb_recentres_past_its_reach(self):
+        # the fine level's optimum lies 2.5 m from where the coarser levels put it: one reach
+        # (1.25 m) leaves the descent on the edge of its area, two re-centred areas get there
+        coarse_target, fine_target = np.array([3.0, 2.0]), np.array([5.5, 2.0])
+        centres = []
+
+        def evaluate(level, centre, hw, cands):
+            if level == 2:
+                centres.append(tuple(np.round(centre, 6)))
+            target = fine_target if level == 2 else coarse_target
+            return np.linalg.norm(cands - target, axis=1)
+
+        stuck = coarse_to_fine(evaluate, np.zeros(2), 30.0, [4.0, 1.0, 0.25], 1.0, "climb")
+        cands, loss, _ = stuck[-1]
+        assert not np.isfinite(loss).all()  # on the border: no 3x3 for the covariance
+        centres.clear()
+        s = coarse_to_fine(evaluate, np.zeros(2), 30.0, [4.0, 1.0, 0.25], 1.0, "climb", recentres=2)
+        cands, loss, n = s[-1]
+        assert n == 3 and np.argmin(loss) == 4 and np.isfinite(loss).all()
+        np.testing.assert_allclose(cands[4], fine_target, atol=1e-9)
+        assert len(set(centres)) == 3  # the level was prepared about three centres
+
+    def test_recentred_climb_stops_after_its_recentres(self):
+        def evaluate(level, centre, hw, cands):
+            if level == 2:
+                return np.abs(cands[:, 1] - 2.0) - cands[:, 0]  # falls forever along +x
+            return np.linalg.norm(cands - np.array([3.0, 2.0]), axis=1)
+
+        s = coarse_to_fine(evaluate, np.zeros(2), 30.0, [4.0, 1.0, 0.25], 1.0, "climb", recentres=2)
+        best = s[-1][0][np.argmin(s[-1][1])]
+        prev_best = s[1][0][np.argmin(s[1][1])]
+        np.testing.assert_allclose(best - prev_best, [3 * 1.25, 0.0], atol=1e-9)
+
     def test_candidates_stay_in_the_region(self):
         seen = []
 
