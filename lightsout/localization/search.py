@@ -284,6 +284,8 @@ def coarse_to_fine(
     """
     if final_level not in ("grid", "climb"):
         raise ValueError(f"final_level must be 'grid' or 'climb', got {final_level!r}")
+    if recentres < 0:
+        raise ValueError(f"recentres must be >= 0, got {recentres}")
     centre = np.asarray(prior_xy, np.float64)
     prior = centre.copy()
 
@@ -383,6 +385,9 @@ class Localizer:
             raise ValueError(
                 f"localize.model_sigma_m must be >= 0 (metres), got {self.conf['model_sigma_m']!r}"
             )
+        n = self.conf["climb_recentres"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"localize.climb_recentres must be an integer >= 0, got {n!r}")
         if self.conf["backend"] not in ("fast", "reference"):
             raise ValueError(
                 f"localize.backend must be 'fast' or 'reference', got {self.conf['backend']!r}"

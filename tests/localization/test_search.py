@@ -181,6 +181,12 @@ class TestLocalizer:
         with pytest.raises(ValueError, match="model_sigma_m must be >= 0"):
             Localizer(m, None, {"model_sigma_m": -1.0})
 
+    def test_climb_recentres_must_be_a_count(self, scene):
+        _, m = scene
+        for bad in (-1, 1.5, True):
+            with pytest.raises(ValueError, match="climb_recentres must be an integer >= 0"):
+                Localizer(m, None, {"climb_recentres": bad})
+
     def test_deterministic(self, scene, frame, small_camera):
         _, m = scene
         loc = Localizer(m, None, {"search_radius_m": 10.0})
