@@ -22,9 +22,12 @@ from lightsout.ingest.footprint import footprint_table
 from lightsout.ingest.ingest_flight import read_raw_thermal
 from lightsout.ingest.real_thermal import main as measure
 from lightsout.ingest.real_thermal import reference_distribution
-from lightsout.taxonomy import VEHICLE
+from lightsout.taxonomy import IMPERVIOUS, LOW_VEGETATION, PERVIOUS, VEHICLE, WATER
 
 N_GEOID = -34.0  # h = H_msl + N
+
+
+GROUND = [IMPERVIOUS, PERVIOUS, LOW_VEGETATION, WATER]
 
 
 @pytest.fixture(scope="session")
@@ -93,8 +96,15 @@ def test_footprint_range_against_twin_depth(dji_night, tmp_path):
     for k, row in t.iterrows():
         from lightsout.flight import read_depth_png
 
-        d = read_depth_png(twin.truth_path("depth", "thermal", truth.frame_id[k]))
-        depth_c = float(d[d.shape[0] // 2, d.shape[1] // 2])
+        fid = truth.frame_id[k]
+        d = read_depth_png(twin.truth_path("depth", "thermal", fid))
+        lab = cv2.imread(str(twin.truth_path("labels", "thermal", fid)), cv2.IMREAD_UNCHANGED)
+        # the ground about the principal point (a roof or a crown there is not the take-off plane)
+        h, w = d.shape
+        win = (slice(h // 2 - h // 8, h // 2 + h // 8), slice(w // 2 - w // 8, w // 2 + w // 8))
+        ground = np.isin(lab[win], GROUND) & np.isfinite(d[win])
+        assert ground.sum() > 0.1 * ground.size
+        depth_c = float(np.median(d[win][ground]))
         # flat take-off plane vs the twin's terrain: agree to the site's relief (< 10 %)
         assert row.range_principal_m == pytest.approx(depth_c, rel=0.1)
 
