@@ -1,0 +1,58 @@
+"""Do the threaded SfM extraction and densification give one thread's results, byte for byte?
+
+Runs ``reconstruction.main`` on a flight with ``extraction_threads`` 1 and then N, and
+``densify.main`` on each result with ``num_threads`` 1 and N. Prints each run's wall time, whether
+every table of the two COLMAP databases is equal row by row, and whether the dense clouds are the
+same bytes (docs/mapping.md). Example, on a default-scale site of a pipeline run::
+
+    python tools/threads_identical.py data/twin/pier/flights/day_mapping --out /tmp/threads
+"""
+
+from __future__ import annotations
+
+import argparse
+import sqlite3
+import time
+from pathlib import Path
+
+from lightsout.mapping import densify, reconstruction
+
+TABLES = ["cameras", "rigs", "rig_sensors", "frames", "frame_data", "images", "keypoints",
+          "descriptors"]  # fmt: skip
+
+
+def _tables(db: Path) -> dict:
+    con = sqlite3.connect(db)
+    try:
+        return {t: con.execute(f"select * from {t} order by 1, 2").fetchall() for t in TABLES}
+    finally:
+        con.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("flight", type=Path, help="a flight folder (e.g. a twin's day_mapping)")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cell", type=float, default=1.0, help="densify cell_m (the pipeline's)")
+    args = ap.parse_args()
+    images = reconstruction.image_set_from_flight(args.flight)
+    runs = {}
+    for n in (1, args.threads):
+        out = args.out / f"threads_{n}"
+        t0 = time.perf_counter()
+        reconstruction.main({"extraction_threads": n}, images, out, overwrite=True)
+        t1 = time.perf_counter()
+        dense = densify.main({"cell_m": args.cell, "num_threads": n}, out, images.image_dir,
+                             overwrite=True)  # fmt: skip
+        t2 = time.perf_counter()
+        print(f"{n} thread(s): reconstruction {t1 - t0:.1f} s, densify {t2 - t1:.1f} s")
+        runs[n] = (_tables(out / "database.db"), Path(dense).read_bytes())
+    (a_db, a_ply), (b_db, b_ply) = runs[1], runs[args.threads]
+    for t in TABLES:
+        print(f"  {t:12s} equal: {a_db[t] == b_db[t]} ({len(a_db[t])} rows)")
+    print(f"  dense.ply    equal: {a_ply == b_ply}")
+
+
+if __name__ == "__main__":
+    main()
