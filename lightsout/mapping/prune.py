@@ -34,12 +34,20 @@ Hence the defaults:
 * ``min_support: 2``: a voxel takes part only if at least two of its 26 neighbours share its class.
   Isolated one- and two-voxel specks are segmentation noise, and each would otherwise keep its
   whole neighbourhood; blocks and the interior of lines one voxel wide have two or more.
+* ``mode_filter_passes: 0``: passes of a majority (mode) filter over the voxel classes before the
+  transition test, each voxel taking the class most frequent among itself and its 26 neighbours
+  (its own class wins ties), and its points taking its new class. Fused teacher labels are ragged
+  along boundaries, and a ragged boundary is longer, so it keeps a wider band than the true one;
+  the filter straightens it. It also erases features narrower than about two voxels (an animal,
+  a footpath of one voxel). See docs/mapping.md for what it does to the kept fraction, the
+  labels' agreement with the truth and the night fixes.
 
 Configuration (``default_conf``):
     voxel_size_m: voxel edge length in metres, or ``auto`` (the point spacing, see above).
     neighbourhood: radius in voxels of the neighbourhood searched for another class.
     connectivity: 6 (axis-aligned neighbours only) or 26 (full cube of the radius).
     min_support: same-class voxels among the 26 neighbours a voxel needs to take part (0 = off).
+    mode_filter_passes: majority-filter passes over the voxel classes before the test (0 = off).
     output: ``points`` keeps the original points of kept voxels; ``voxels`` keeps one point per
         (kept voxel, class): the centroid of that class's points, with their mean colour.
 """
@@ -61,6 +69,7 @@ default_conf = {
     "neighbourhood": 1,
     "connectivity": 6,
     "min_support": 2,
+    "mode_filter_passes": 0,
     "output": "points",
 }
 
@@ -148,6 +157,29 @@ def voxel_majority(codes: np.ndarray, cls: np.ndarray) -> tuple[np.ndarray, np.n
     return voxels, counts.reshape(-1, k).argmax(1).astype(np.uint8), inverse
 
 
+def mode_filter(vclass: np.ndarray, neighbours: list[np.ndarray]) -> np.ndarray:
+    """One pass of a majority filter over voxel classes.
+
+    Args:
+        vclass: (V,) uint8 class per voxel.
+        neighbours: per offset, the (V,) index of each voxel's neighbour there (-1 = empty).
+
+    Returns:
+        (V,) uint8: the class most frequent among each voxel and its neighbours; where several
+        classes tie, the voxel keeps its own if it is one of them, else the lowest id of them.
+    """
+    k = len(CLASSES)
+    rows = np.arange(len(vclass))
+    counts = np.zeros((len(vclass), k), np.int32)
+    counts[rows, vclass] = 1
+    for nb in neighbours:
+        has = nb >= 0  # one neighbour per row and offset: no repeated index in the update
+        counts[rows[has], vclass[nb[has]]] += 1
+    out = counts.argmax(1).astype(np.uint8)
+    keep_own = counts[rows, vclass] == counts[rows, out]
+    return np.where(keep_own, vclass, out).astype(np.uint8)
+
+
 def prune_to_class_edges(
     xyz: np.ndarray, cls: np.ndarray, rgb: np.ndarray | None = None, conf: dict | None = None
 ) -> PruneResult:
@@ -176,8 +208,9 @@ def prune_to_class_edges(
         isinstance(conf["voxel_size_m"], (int, float)) and conf["voxel_size_m"] > 0
     ):
         raise ConfigError(f"prune.voxel_size_m must be > 0 or 'auto', got {conf['voxel_size_m']!r}")
-    if int(conf["neighbourhood"]) < 1 or int(conf["min_support"]) < 0:
-        raise ConfigError("prune.neighbourhood must be >= 1 and prune.min_support >= 0")
+    for key, low in (("neighbourhood", 1), ("min_support", 0), ("mode_filter_passes", 0)):
+        if not isinstance(conf[key], int) or isinstance(conf[key], bool) or conf[key] < low:
+            raise ConfigError(f"prune.{key} must be an integer >= {low}, got {conf[key]!r}")
     xyz = np.asarray(xyz, np.float64)
     cls = np.asarray(cls, np.uint8)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or cls.shape != (len(xyz),):
@@ -215,6 +248,15 @@ def prune_to_class_edges(
         pos = np.clip(np.searchsorted(voxels, nc), 0, len(voxels) - 1)
         return np.where(voxels[pos] == nc, pos, -1)
 
+    passes = int(conf["mode_filter_passes"])
+    relabelled = np.zeros(len(voxels), bool)
+    if passes:
+        raw, cube = vclass, [neighbour(off) for off in _offsets(1, 26)]
+        for _ in range(passes):
+            vclass = mode_filter(vclass, cube)
+        relabelled = vclass != raw
+        cls = cls.copy()
+        cls[li] = vclass[inverse]  # the points follow their voxel's filtered class
     m = int(conf["min_support"])
     supported = np.ones(len(voxels), bool)
     if m > 0:
@@ -236,11 +278,13 @@ def prune_to_class_edges(
         "num_voxels": int(len(voxels)),
         "num_edge_voxels": int(edge.sum()),
         "num_speck_voxels": int((~supported).sum()),
+        "num_relabelled_voxels": int(relabelled.sum()),
         "voxel_size_m": voxel,
         "voxel_size_auto": bool(auto),
         "neighbourhood": r,
         "connectivity": int(conf["connectivity"]),
         "min_support": m,
+        "mode_filter_passes": passes,
         "output": conf["output"],
     }
     if conf["output"] == "points":

@@ -36,7 +36,6 @@ Configuration (``default_conf``): ``filter`` (overrides of the filter's defaults
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
@@ -136,8 +135,7 @@ def run_closed_loop(
             "pred_x_m": centre[0], "pred_y_m": centre[1], "search_radius_m": radius,
             "fix_status": res.status, "decision": out.decision, "track_status": out.status,
             "nis": out.nis, "n_since_accept": filt.n_since_accept,
-            "psi_deg": math.degrees(filt.x[2]) if filt.n_state == 4 else 0.0,
-            "scale_err": float(filt.x[3]) if filt.n_state == 4 else 0.0,
+            **filt.bias_state(),
             "fix_x_m": res.xy[0], "fix_y_m": res.xy[1], "fix_cov_xx": res.cov[0, 0],
             "fix_cov_xy": res.cov[0, 1], "fix_cov_yy": res.cov[1, 1], "fix_reason": res.reason,
             "loss": res.loss, "yaw_deg": yaw_deg, "localize_ms": ms,

@@ -31,6 +31,16 @@ and ``psi``, ``s`` random walks (``psi_rw_deg_per_m``, ``scale_rw_per_m`` per me
 bias states the propagation is non-linear in ``psi`` and the filter is an extended Kalman filter
 linearised at the current estimate.
 
+With ``vio_drift_states`` instead, ``x = [x_m, y_m, c_x, c_y]``: ``c`` is the odometry's drift
+*rate* in the world frame, metres of error per metre flown (an odometry that drifts smoothly errs
+in one direction for many steps: consecutive step errors are correlated, which white noise per
+step cannot describe). Linear, so a plain Kalman filter::
+
+    p_k = p_{k-1} + d + |d| c                 c_k = c_{k-1} + w,  var(w) = drift_rate_rw_per_m^2 |d|
+
+with ``c`` starting at zero with 1-sigma ``init_drift_rate_sigma`` per axis. ``drift_per_m`` stays
+the white part of each step's error. The two kinds of bias state are exclusive.
+
 A fix ``z`` (2,) with covariance ``R_fix`` (2, 2) is used only when its status is in
 ``accept_status`` and its covariance is finite and positive definite. ``R_fix`` is scaled by
 ``fix_cov_scale`` and its eigenvalues floored at ``fix_sigma_floor_m**2`` (a localiser on a grid
@@ -99,6 +109,9 @@ Configuration keys (``default_conf``)
 ``vio_bias_states``     also estimate the odometry heading offset and scale error.
 ``init_psi_sigma_deg``, ``init_scale_sigma``, ``psi_rw_deg_per_m``, ``scale_rw_per_m``: their priors
                         and random walks.
+``vio_drift_states``    instead, also estimate the odometry's world-frame drift rate (per metre).
+``init_drift_rate_sigma``, ``drift_rate_rw_per_m``: its prior (1 sigma per axis, m/m) and random
+                        walk (1 sigma per axis per square-root metre flown).
 ``accept_status``       fix statuses that may correct the filter (others are counted, not used).
 ``fix_cov_scale``, ``fix_sigma_floor_m``: how the fix covariance is trusted.
 ``gate_prob``           chi-square gate probability (2 dof).
@@ -152,6 +165,9 @@ default_conf: dict[str, Any] = {
     "init_scale_sigma": 0.03,
     "psi_rw_deg_per_m": 0.002,
     "scale_rw_per_m": 1e-5,
+    "vio_drift_states": False,
+    "init_drift_rate_sigma": 0.02,
+    "drift_rate_rw_per_m": 3e-4,
     "accept_status": ["ok"],
     "fix_cov_scale": 1.0,
     "fix_sigma_floor_m": 0.25,
@@ -229,7 +245,7 @@ def _rot(psi: float) -> np.ndarray:
 
 
 class FixFusionFilter:
-    """Causal (extended) Kalman filter on 2D position, optionally with odometry heading/scale bias.
+    """Causal (extended) Kalman filter on 2D position, optionally with odometry bias states.
 
     Typical use, per frame::
 
@@ -257,8 +273,12 @@ class FixFusionFilter:
                 "tracking.filter: need confirm_sigma >= 0 and confirm_window >= 1, got "
                 f"{c['confirm_sigma']}, {c['confirm_window']}"
             )
+        if c["vio_bias_states"] and c["vio_drift_states"]:
+            raise ValueError("tracking.filter: vio_bias_states and vio_drift_states are exclusive")
+        if c["init_drift_rate_sigma"] < 0 or c["drift_rate_rw_per_m"] < 0:
+            raise ValueError("tracking.filter: drift-rate sigmas must be >= 0")
         self.gate = chi2_2dof_quantile(c["gate_prob"])
-        self.n_state = 4 if c["vio_bias_states"] else 2
+        self.n_state = 4 if c["vio_bias_states"] or c["vio_drift_states"] else 2
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None
         self.n_since_accept = 0
@@ -281,9 +301,11 @@ class FixFusionFilter:
         self.x[:2] = xy
         self.P = np.zeros((self.n_state, self.n_state))
         self.P[:2, :2] = np.eye(2) * s**2
-        if self.n_state == 4:
+        if self.conf["vio_bias_states"]:
             self.P[2, 2] = math.radians(self.conf["init_psi_sigma_deg"]) ** 2
             self.P[3, 3] = self.conf["init_scale_sigma"] ** 2
+        elif self.conf["vio_drift_states"]:
+            self.P[2:, 2:] = np.eye(2) * self.conf["init_drift_rate_sigma"] ** 2
         self.n_since_accept = 0
         self._rejected = []
         self._held = []
@@ -304,6 +326,17 @@ class FixFusionFilter:
         """(2, 2) current position covariance, m^2."""
         self._require_init()
         return self.P[:2, :2].copy()
+
+    def bias_state(self) -> dict[str, float]:
+        """The odometry bias estimates: ``psi_deg``, ``scale_err`` (with ``vio_bias_states``),
+        ``drift_rate_x``, ``drift_rate_y`` (with ``vio_drift_states``); 0 where not estimated."""
+        self._require_init()
+        out = dict.fromkeys(("psi_deg", "scale_err", "drift_rate_x", "drift_rate_y"), 0.0)
+        if self.conf["vio_bias_states"]:
+            out["psi_deg"], out["scale_err"] = math.degrees(self.x[2]), float(self.x[3])
+        elif self.conf["vio_drift_states"]:
+            out["drift_rate_x"], out["drift_rate_y"] = float(self.x[2]), float(self.x[3])
+        return out
 
     @property
     def sigma_max(self) -> float:
@@ -356,7 +389,10 @@ class FixFusionFilter:
         c = self.conf
         dist = float(np.linalg.norm(d))
         F = np.eye(self.n_state)
-        if self.n_state == 4:
+        if c["vio_drift_states"]:
+            self.x[:2] = self.x[:2] + d + dist * self.x[2:]
+            F[:2, 2:] = dist * np.eye(2)
+        elif c["vio_bias_states"]:
             psi, s = self.x[2], self.x[3]
             R = _rot(psi)
             dR = np.array([[-math.sin(psi), -math.cos(psi)], [math.cos(psi), -math.sin(psi)]])
@@ -367,9 +403,11 @@ class FixFusionFilter:
             self.x[:2] = self.x[:2] + d
         Q = np.zeros((self.n_state, self.n_state))
         Q[:2, :2] = np.eye(2) * ((c["drift_per_m"] * dist) ** 2 + c["drift_var_per_s"] * dt_s)
-        if self.n_state == 4:
+        if c["vio_bias_states"]:
             Q[2, 2] = (math.radians(c["psi_rw_deg_per_m"]) ** 2) * dist
             Q[3, 3] = (c["scale_rw_per_m"] ** 2) * dist
+        elif c["vio_drift_states"]:
+            Q[2:, 2:] = np.eye(2) * c["drift_rate_rw_per_m"] ** 2 * dist
         self.P = F @ self.P @ F.T + Q
         if (
             self.status == "dead_reckoning"

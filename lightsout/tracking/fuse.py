@@ -48,6 +48,8 @@ FUSED_COLUMNS = [
     "n_since_accept",
     "psi_deg",
     "scale_err",
+    "drift_rate_x",
+    "drift_rate_y",
 ]
 
 
@@ -177,8 +179,7 @@ def fuse(
                 "track_status": out.status,
                 "nis": out.nis,
                 "n_since_accept": filt.n_since_accept,
-                "psi_deg": math.degrees(filt.x[2]) if filt.n_state == 4 else 0.0,
-                "scale_err": float(filt.x[3]) if filt.n_state == 4 else 0.0,
+                **filt.bias_state(),
             }
         )
     df = pd.DataFrame(rows, columns=FUSED_COLUMNS)

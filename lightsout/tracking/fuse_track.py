@@ -66,6 +66,7 @@ default_conf: dict[str, Any] = {
 confs: dict[str, dict[str, Any]] = {
     "position": {},
     "vio_bias": {"filter": {"vio_bias_states": True}},
+    "vio_drift": {"filter": {"vio_drift_states": True}},
 }
 
 

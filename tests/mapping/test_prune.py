@@ -11,8 +11,8 @@ from lightsout.config import ConfigError
 from lightsout.mapping.prune import PruneError, prune_to_class_edges
 
 
-def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0):
-    """Per voxel, by dicts: majority class, support among the 26 neighbours, class transitions."""
+def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0, passes=0):
+    """Per voxel, by dicts: majority class, mode filter, support among the 26 neighbours, transitions."""
     lab = cls != 255
     # voxel centres on the minimum corner: voxel k spans [k - 1/2, k + 1/2) voxels from it
     keys = np.floor((xyz[lab] - xyz[lab].min(0)) / voxel + 0.5).astype(int)
@@ -22,6 +22,17 @@ def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0):
         votes[k][int(c)] += 1
     vclass = {k: max(sorted(v), key=lambda c: v[c]) for k, v in votes.items()}
     cube = [o for o in itertools.product((-1, 0, 1), repeat=3) if any(o)]
+    for _ in range(passes):  # each voxel: the most frequent class of itself and its 26 neighbours
+        new = {}
+        for k, c in vclass.items():
+            n = {c: 1}
+            for o in cube:
+                nc = vclass.get((k[0] + o[0], k[1] + o[1], k[2] + o[2]))
+                if nc is not None:
+                    n[nc] = n.get(nc, 0) + 1
+            top = max(n.values())
+            new[k] = c if n[c] == top else min(x for x in n if n[x] == top)
+        vclass = new
     support = {
         k: sum(vclass.get((k[0] + o[0], k[1] + o[1], k[2] + o[2])) == c for o in cube)
         for k, c in vclass.items()
@@ -32,7 +43,7 @@ def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0):
         offs = [o for o in offs if sum(x != 0 for x in o) == 1]
     edge = {k: False for k in votes}
     for k, c in vclass.items():
-        e = len(votes[k]) > 1
+        e = len(votes[k]) > 1 and not passes  # filtered: the points take the voxel's class
         for o in offs:
             n = (k[0] + o[0], k[1] + o[1], k[2] + o[2])
             if n in vclass and vclass[n] != c:
@@ -54,25 +65,43 @@ def cloud():
     return xyz, cls
 
 
+@pytest.fixture(scope="module")
+def noisy_cloud(cloud):
+    """``cloud`` with 8 % of its labelled points given a random class: specks and ragged edges."""
+    xyz, cls = cloud
+    rng = np.random.default_rng(1)
+    cls = cls.copy()
+    flip = (rng.random(len(cls)) < 0.08) & (cls != 255)
+    cls[flip] = rng.integers(0, 8, flip.sum())
+    return xyz, cls
+
+
 class TestPrune:
     @pytest.mark.parametrize(
-        "radius,conn,support", [(1, 26, 0), (1, 6, 0), (2, 26, 0), (1, 6, 2), (2, 26, 3)]
-    )
-    def test_matches_brute_force(self, cloud, radius, conn, support):
-        xyz, cls = cloud
+        "noisy,radius,conn,support,passes",
+        [(False, 1, 26, 0, 0), (False, 1, 6, 0, 0), (False, 2, 26, 0, 0), (False, 1, 6, 2, 0),
+         (False, 2, 26, 3, 0), (True, 1, 6, 2, 0), (True, 1, 6, 2, 1), (True, 1, 26, 0, 2)],
+    )  # fmt: skip
+    def test_matches_brute_force(self, cloud, noisy_cloud, noisy, radius, conn, support, passes):
+        xyz, cls = noisy_cloud if noisy else cloud
         conf = {
             "voxel_size_m": 1.0,
             "neighbourhood": radius,
             "connectivity": conn,
             "min_support": support,
+            "mode_filter_passes": passes,
         }
         res = prune_to_class_edges(xyz, cls, conf=conf)
-        ref = brute_force_keep(xyz, cls, 1.0, radius, conn, support)
+        ref = brute_force_keep(xyz, cls, 1.0, radius, conn, support, passes)
         np.testing.assert_array_equal(res.keep, ref)
         assert res.stats["num_kept"] == ref.sum()
         assert res.stats["kept_fraction"] == pytest.approx(ref.sum() / len(xyz))
         assert res.stats["num_unlabelled_dropped"] == int((cls == 255).sum())
-        assert 0 < res.stats["kept_fraction"] < 0.6
+        assert 0 < res.stats["kept_fraction"] < (0.9 if noisy else 0.6)
+        if passes:  # the filter removes the label noise's edges
+            rough = prune_to_class_edges(xyz, cls, conf={**conf, "mode_filter_passes": 0})
+            assert res.stats["num_kept"] < 0.8 * rough.stats["num_kept"]
+            assert res.stats["num_relabelled_voxels"] > 0
 
     def test_single_class_keeps_nothing_and_larger_radius_keeps_more(self, cloud):
         xyz, cls = cloud
@@ -104,6 +133,10 @@ class TestPrune:
             prune_to_class_edges(xyz, cls, conf={"voxel": 1.0})
         with pytest.raises(ConfigError, match="auto"):
             prune_to_class_edges(xyz, cls, conf={"voxel_size_m": "big"})
+        with pytest.raises(ConfigError, match="mode_filter_passes"):
+            prune_to_class_edges(xyz, cls, conf={"mode_filter_passes": -1})
+        with pytest.raises(ConfigError, match="min_support"):
+            prune_to_class_edges(xyz, cls, conf={"min_support": 1.5})
         with pytest.raises(PruneError, match="duplicated"):
             prune_to_class_edges(np.zeros((5, 3)), np.full(5, 2, np.uint8))
 
@@ -175,3 +208,27 @@ class TestBoundaryAnalytic:
         # without the support test each speck keeps itself and its in-plane face neighbours:
         # 1 + 4 for the single voxel, 2 + 6 for the pair
         assert off.stats["num_kept"] == res.stats["num_kept"] + 5 + 8
+
+    def test_mode_filter_straightens_a_ragged_boundary(self):
+        xyz, i, j = grid()
+        straight = np.where(i < 40, 2, 3).astype(np.uint8)
+        ragged = straight.copy()
+        # one-cell teeth of class 2 into class 3 and notches of 3 into 2, off the grid's border
+        ragged[(i == 40) & (j % 4 == 1)] = 2
+        ragged[(i == 39) & (j % 4 == 3) & (j < 58)] = 3
+        raw = prune_to_class_edges(xyz, ragged, conf={"min_support": 0})
+        res = prune_to_class_edges(xyz, ragged, conf={"min_support": 0, "mode_filter_passes": 1})
+        # in its 3 x 3 a tooth or a notch has 4 cells of its class and 5 of the other: both are
+        # voted away, and the band is the straight boundary's, its points of the straight classes
+        np.testing.assert_array_equal(res.keep, (i == 39) | (i == 40))
+        np.testing.assert_array_equal(res.cls, straight[res.keep])
+        assert res.stats["num_relabelled_voxels"] == int((ragged != straight).sum())
+        # unfiltered, each tooth or notch shifts the band by a cell there (6-connected, it keeps
+        # as many cells: the noise of the noisy cloud above is what widens the band)
+        assert (raw.keep != ((i == 39) | (i == 40))).sum() == 2 * int((ragged != straight).sum())
+        # a 3 x 3 block loses its corners (4 of their class against 5), keeps its edge cells (6)
+        block = (i >= 20) & (i < 23) & (j >= 45) & (j < 48)
+        cls = straight.copy()
+        cls[block] = 4
+        out = prune_to_class_edges(xyz, cls, conf={"mode_filter_passes": 1}).stats
+        assert out["num_relabelled_voxels"] == 4  # the block's four corners

@@ -198,6 +198,53 @@ class TestBiasStates:
         assert math.degrees(f.x[2]) == pytest.approx(-3.0, abs=0.5)
 
 
+class TestDriftStates:
+    """World-frame drift-rate states against simulated odometry with a known drift rate."""
+
+    @staticmethod
+    def _run(conf, rate, n=80, fixes_until=50, seed=1):
+        """A curved 25 m-step path; the odometry errs by ``rate`` per metre plus 0.5 % white noise;
+        fixes (sigma 0.5 m) on the first ``fixes_until`` frames. Returns the filter and errors."""
+        rng = np.random.default_rng(seed)
+        f = FixFusionFilter({"fix_sigma_floor_m": 0.0, **conf})
+        f.initialise([0.0, 0.0], 1.0)
+        p, err = np.zeros(2), []
+        for k in range(n):
+            d = 25.0 * np.array([math.cos(k / 12), math.sin(k / 12)])
+            p = p + d
+            odo = d + 25.0 * (np.asarray(rate) + rng.normal(size=2) * 0.005)
+            f.predict(odo, 3.0)
+            f.update(
+                _fix(p + rng.normal(size=2) * 0.5, 0.5, fid=str(k)) if k < fixes_until else None
+            )
+            err.append(np.linalg.norm(f.position - p))
+        return f, np.array(err)
+
+    def test_drift_rate_is_estimated_and_coasting_follows_it(self):
+        rate = (0.02, -0.015)
+        f, err = self._run({"vio_drift_states": True}, rate, n=50)
+        # the estimate of c is the negative of the odometry's error per metre, within 3 sigma
+        sd = np.sqrt(np.diag(f.P)[2:])
+        np.testing.assert_array_less(np.abs(f.x[2:] + np.asarray(rate)), 3 * sd)
+        assert f.bias_state()["drift_rate_x"] == pytest.approx(-rate[0], abs=3 * sd[0])
+        # 30 frames (750 m) without fixes: the drift-rate filter coasts on its estimate, the
+        # position-only filter accumulates the whole drift (0.025 x 750 m = 19 m)
+        _, with_rate = self._run({"vio_drift_states": True}, rate)
+        _, without = self._run({}, rate)
+        assert with_rate[-1] < 0.25 * without[-1]
+        assert without[-1] > 10.0
+
+    def test_no_drift_costs_little(self):
+        _, with_rate = self._run({"vio_drift_states": True}, (0.0, 0.0), fixes_until=80)
+        _, without = self._run({}, (0.0, 0.0), fixes_until=80)
+        rms = [float(np.sqrt(np.mean(e[10:] ** 2))) for e in (with_rate, without)]
+        assert rms[0] < 1.25 * rms[1]
+
+    def test_exclusive_with_heading_bias_states(self):
+        with pytest.raises(ValueError, match="exclusive"):
+            FixFusionFilter({"vio_bias_states": True, "vio_drift_states": True})
+
+
 class TestConfirmation:
     """While unanchored, a fix far from the prediction waits for a second, consistent fix."""
 
