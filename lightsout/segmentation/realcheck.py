@@ -277,6 +277,24 @@ def main(
         FileNotFoundError: no images in ``images_dir``.
         ValueError: a checkpoint that is not one-channel, bad config, or malformed VOC XML.
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        return _main(conf, checkpoint, images_dir, out_dir, reference, overwrite, boxes_from)
+    finally:
+        torch.set_num_threads(threads)  # ``num_threads`` is for this run, not for the caller
+
+
+def _main(
+    conf: dict | None,
+    checkpoint: str | Path,
+    images_dir: str | Path,
+    out_dir: str | Path,
+    reference: dict[str, float] | None,
+    overwrite: bool,
+    boxes_from: str | Path | None,
+) -> Path:
     import cv2
     import torch
 

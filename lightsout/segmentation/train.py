@@ -393,6 +393,20 @@ def main(
         ConfigError: ``out_dir`` holds a run with a different config (and not ``overwrite``).
         ValueError: the train or val split is empty.
     """
+    threads = torch.get_num_threads()
+    try:
+        return _main(conf, data_dir, out_dir, overwrite, preset)
+    finally:
+        torch.set_num_threads(threads)  # ``num_threads`` is for this run, not for the caller
+
+
+def _main(
+    conf: dict | None,
+    data_dir: str | Path,
+    out_dir: str | Path,
+    overwrite: bool,
+    preset: str | None,
+) -> Path:
     conf = resolve_conf(preset, conf)
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     rank, world, local_rank = _dist_info()

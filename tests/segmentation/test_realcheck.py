@@ -122,8 +122,14 @@ class TestMain:
 
     @pytest.mark.parametrize("scale", [1.0, 0.5])
     def test_known_answers(self, tmp_path, monkeypatch, scale):
+        import torch
+
         _fake_predictor(monkeypatch)
+        threads = torch.get_num_threads()
         out = realcheck.main({"scale": scale}, "x.pt", self._folder(tmp_path), tmp_path / "out")
+        # its num_threads (1 by default) is its own: the caller's setting comes back (it used to
+        # leak, and the next module's training ran on one thread)
+        assert torch.get_num_threads() == threads
         m = json.loads((out / "metrics.json").read_text())
         assert m["n_ok"] == 2 and m["n_failed"] == 0 and m["not_images"] == ["notes.txt"]
         vb = m["vehicle_boxes"]

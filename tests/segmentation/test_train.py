@@ -81,6 +81,12 @@ class TestTrain:
             y = model(models.normalize(torch.zeros(1, 3, 64, 64, dtype=torch.uint8)))
         assert y.shape == (1, tx.NUM_CLASSES, 64, 64)
 
+    def test_num_threads_is_the_runs_own(self, trained, data):
+        # a finished run returns at once, after setting its threads: the caller's come back
+        threads = torch.get_num_threads()
+        assert train.main(dict(TINY, num_threads=1), data[2], trained.parent) == trained
+        assert torch.get_num_threads() == threads
+
     def test_learns_the_colour_mapping(self, trained, data):
         # far above the 25% chance of 4 equally frequent classes, after only 36 steps (seeds 0-3
         # give 72-89%; at 18 steps BatchNorm's running statistics still lag and it is a coin toss)
