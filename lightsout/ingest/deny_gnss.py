@@ -18,11 +18,12 @@ test. ``main(conf, flight_dir, out_dir)`` writes a copy of the flight in which:
   linking is impossible (another file system) or not wanted. Everything else is copied.
 
 The prior (``denied_prior``) is the twin's onboard VIO model (``lightsout.twin.flights.vio_prior``):
-the true increments integrated with a random scale error, heading drift and random walk and white
-noise, its end set by a linear ramp in the distance flown, and the whole error scaled so that after
-the whole flight it is exactly ``drift_per_m`` times the distance flown (the twin's
-``vio_drift_fraction``). From one step to the next it errs by the odometry's own few per cent of
-the step (``tools/prior_roughness.py``; docs/twin.md). On top of it: the track is turned clockwise
+the true increments measured in the odometry's body frame with a scale error, a heading offset,
+drift and random walk, a slowly wandering velocity error and white noise, sized within physical
+bounds so that after the whole flight the error is ``drift_per_m`` times the distance flown (the
+twin's ``vio_drift_fraction``), or less on a route that cancels those errors (a loop back to its
+start). ``meta.json`` records the error at the last frame. From one step to the next it errs by
+the odometry's own few per cent of the step (``tools/prior_roughness.py``; docs/twin.md). On top of it: the track is turned clockwise
 (seen from above, the sense of DJI yaw) by ``heading_bias_deg`` about the start, the start is
 moved by ``start_offset_m`` (east, north), and white noise of ``noise_m`` (per axis, 1 sigma) is
 added per frame. The prior is integrated in ``frames.csv`` row order (ingest sorts by time).
@@ -101,7 +102,8 @@ def denied_prior(xy_true: np.ndarray, conf: dict, rng: np.random.Generator) -> n
 
     Returns:
         (N, 2) prior positions. With ``heading_bias_deg = noise_m = 0`` and no start offset, the
-        error at the last frame is exactly ``drift_per_m`` times the distance flown.
+        error at the last frame is ``drift_per_m`` times the distance flown on most routes, less
+        on one that cancels the odometry's errors; the error is proportional to ``drift_per_m``.
     """
     xy_true = np.asarray(xy_true, float)
     if xy_true.ndim != 2 or xy_true.shape[1] != 2 or len(xy_true) == 0:

@@ -46,12 +46,12 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import pandas as pd
-import torch
 
 from ..config import merge_conf
 from ..geometry.camera import Camera
 from ..semantic_map import SemanticMap
 from ..taxonomy import IGNORE, NUM_CLASSES
+from ..threads import torch_threads
 from .edges import class_edges, edge_pixels
 from .loss import (
     FastLoss,
@@ -466,17 +466,10 @@ class Localizer:
     # -- one frame ------------------------------------------------------------------------------
     def localize(self, fr: FrameInput) -> FrameResult:
         """Estimate the planar position of one frame; never raises for bad per-frame data."""
-        n = self.conf["torch_threads"]
-        if not n:
-            return self._localize(fr)
         # many small tensor ops: extra intra-op threads cost more than they give, badly so on a
         # loaded machine (7x slower with 2 threads next to other jobs on 2 cores)
-        prev = torch.get_num_threads()
-        torch.set_num_threads(n)
-        try:
+        with torch_threads(self.conf["torch_threads"]):
             return self._localize(fr)
-        finally:
-            torch.set_num_threads(prev)
 
     def _localize(self, fr: FrameInput) -> FrameResult:
         t0 = time.perf_counter()

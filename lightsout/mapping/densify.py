@@ -45,6 +45,7 @@ import torch
 
 from ..config import ConfigError, merge_conf
 from ..geometry.camera import Camera
+from ..threads import torch_threads
 
 logger = logging.getLogger(__name__)
 
@@ -147,13 +148,8 @@ def densify(
         raise DensifyError(
             f"{len(sparse)} sparse points: need >= 10 finite SfM points to bound heights"
         )
-    old = torch.get_num_threads()
-    if conf["num_threads"] > 0:
-        torch.set_num_threads(int(conf["num_threads"]))
-    try:
+    with torch_threads(conf["num_threads"]):
         return _sweep(views, sparse, conf)
-    finally:
-        torch.set_num_threads(old)
 
 
 def _sweep(views: list[ImageView], sparse: np.ndarray, conf: dict):

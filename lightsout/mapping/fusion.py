@@ -47,6 +47,7 @@ import torch
 from ..config import merge_conf
 from ..geometry.camera import Camera
 from ..taxonomy import CLASSES, IGNORE
+from ..threads import torch_threads
 
 logger = logging.getLogger(__name__)
 
@@ -264,10 +265,7 @@ def fuse_labels(
         raise FusionError("no segmented views given: cannot label the cloud")
     n = len(xyz)
     t0, c0 = time.perf_counter(), time.process_time()
-    old_threads = torch.get_num_threads()
-    if conf["num_threads"] > 0:
-        torch.set_num_threads(int(conf["num_threads"]))
-    try:
+    with torch_threads(conf["num_threads"]):
         index = _TileIndex(xyz, conf["tile_size_m"])
         # float32 coordinates relative to the cloud's minimum corner (< 0.1 mm rounding over
         # 5 km), in tile order and one row per axis, so a view's candidates are contiguous rows
@@ -316,8 +314,6 @@ def fuse_labels(
         else:
             votes_np = None
         del counts
-    finally:
-        torch.set_num_threads(old_threads)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
     final_seconds = time.perf_counter() - t_final
     stats = {

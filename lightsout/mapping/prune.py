@@ -248,21 +248,22 @@ def prune_to_class_edges(
         pos = np.clip(np.searchsorted(voxels, nc), 0, len(voxels) - 1)
         return np.where(voxels[pos] == nc, pos, -1)
 
-    passes = int(conf["mode_filter_passes"])
+    passes, m = int(conf["mode_filter_passes"]), int(conf["min_support"])
+    # the 26 neighbours' indices: held (26 int64 per voxel) only for the mode filter's passes,
+    # and reused by the speck test; without passes they are looked up one offset at a time
+    cube = [neighbour(off) for off in _offsets(1, 26)] if passes else None
     relabelled = np.zeros(len(voxels), bool)
     if passes:
-        raw, cube = vclass, [neighbour(off) for off in _offsets(1, 26)]
+        raw = vclass
         for _ in range(passes):
             vclass = mode_filter(vclass, cube)
         relabelled = vclass != raw
         cls = cls.copy()
         cls[li] = vclass[inverse]  # the points follow their voxel's filtered class
-    m = int(conf["min_support"])
     supported = np.ones(len(voxels), bool)
     if m > 0:
         same = np.zeros(len(voxels), np.int32)
-        for off in _offsets(1, 26):
-            nb = neighbour(off)
+        for nb in cube if cube is not None else (neighbour(o) for o in _offsets(1, 26)):
             same += (nb >= 0) & (vclass[nb] == vclass)
         supported = same >= m
     # a voxel whose own points disagree is an edge too

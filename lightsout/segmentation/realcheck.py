@@ -277,17 +277,15 @@ def main(
         FileNotFoundError: no images in ``images_dir``.
         ValueError: a checkpoint that is not one-channel, bad config, or malformed VOC XML.
     """
-    import torch
+    from ..threads import torch_threads
 
-    threads = torch.get_num_threads()
-    try:
+    conf = merge_conf(default_conf, conf, "realcheck")
+    with torch_threads(conf["num_threads"]):  # for this run, not for the caller
         return _main(conf, checkpoint, images_dir, out_dir, reference, overwrite, boxes_from)
-    finally:
-        torch.set_num_threads(threads)  # ``num_threads`` is for this run, not for the caller
 
 
 def _main(
-    conf: dict | None,
+    conf: dict,
     checkpoint: str | Path,
     images_dir: str | Path,
     out_dir: str | Path,
@@ -302,7 +300,6 @@ def _main(
     from . import models
     from .align import predict, resolve_device
 
-    conf = merge_conf(default_conf, conf, "realcheck")
     if conf["input"] not in INPUT_MODES:
         raise ValueError(f"realcheck.input must be one of {INPUT_MODES}, got {conf['input']!r}")
     if not conf["scale"] > 0:
@@ -319,8 +316,6 @@ def _main(
     not_images = [p.name for p in files if p.suffix.lower() not in _IMAGE_SUFFIXES + (".xml",)]
     if not images:
         raise FileNotFoundError(f"{images_dir}: no images ({', '.join(_IMAGE_SUFFIXES)})")
-    if conf["num_threads"]:
-        torch.set_num_threads(int(conf["num_threads"]))
     device = resolve_device(conf["device"])
     model, tconf = models.load_checkpoint(checkpoint, device)
     if tconf["model"]["in_channels"] != 1:

@@ -56,6 +56,7 @@ from tqdm import tqdm
 
 from .. import taxonomy as tx
 from ..config import ConfigError, conf_digest, merge_conf
+from ..threads import torch_threads
 from . import metrics, models
 from .aggregate import read_manifest
 
@@ -393,21 +394,19 @@ def main(
         ConfigError: ``out_dir`` holds a run with a different config (and not ``overwrite``).
         ValueError: the train or val split is empty.
     """
-    threads = torch.get_num_threads()
-    try:
-        return _main(conf, data_dir, out_dir, overwrite, preset)
-    finally:
-        torch.set_num_threads(threads)  # ``num_threads`` is for this run, not for the caller
+    conf = resolve_conf(preset, conf)
+    # for this run, not for the caller; on a shared CPU, fewer threads than cores avoids OpenMP
+    # oversubscription (3x here)
+    with torch_threads(conf["num_threads"]):
+        return _main(conf, data_dir, out_dir, overwrite)
 
 
 def _main(
-    conf: dict | None,
+    conf: dict,
     data_dir: str | Path,
     out_dir: str | Path,
     overwrite: bool,
-    preset: str | None,
 ) -> Path:
-    conf = resolve_conf(preset, conf)
     data_dir, out_dir = Path(data_dir), Path(out_dir)
     rank, world, local_rank = _dist_info()
     if world > 1 and not torch.distributed.is_initialized():
@@ -419,9 +418,6 @@ def _main(
     frozen = {
         k: v for k, v in conf.items() if k not in ("epochs", "num_workers", "num_threads", "device")
     }
-    if conf["num_threads"]:
-        # on a shared CPU, fewer threads than cores avoids OpenMP oversubscription (3x here)
-        torch.set_num_threads(int(conf["num_threads"]))
     digest = conf_digest({"conf": frozen, "data": str(data_dir.resolve())})
     if rank == 0:
         logger.info("train conf (%s): %s", digest, json.dumps(conf))

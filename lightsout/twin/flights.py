@@ -19,11 +19,11 @@ Onboard errors (``ONBOARD_DEFAULTS``), justified from sensor specifications:
 - Barometric height: MS5611-class barometers resolve ~10 cm with drifts of metres over tens of
   minutes; we draw a per-flight bias (0.5 m), a random walk (0.3 m over the flight) and white noise
   (0.1 m).
-- VIO prior: monocular VIO drifts 1-3% of the distance flown (the paper's figure); we integrate the
-  true increments with a scale error, a heading drift and random walk, and white noise of 2% of each
-  step, then set the final drift to a uniform draw in ``vio_drift_fraction`` with a linear ramp in
-  the distance flown and one overall scale (``vio_prior``), which keeps the step-to-step error the
-  odometry's own.
+- VIO prior: monocular VIO drifts 1-3% of the distance flown (the paper's figure); we measure the
+  true increments in the odometry's body frame, with a scale error, a heading offset, a heading
+  drift and random walk, and white noise of 2% of each step. One factor on the scale and heading
+  errors, within physical bounds, sets the final drift to a uniform draw in
+  ``vio_drift_fraction``; a route that cancels those errors ends with less (``vio_prior``).
 """
 
 from __future__ import annotations
@@ -48,8 +48,16 @@ ONBOARD_DEFAULTS = {
 }
 
 
-# the drift at which ``vio_prior``'s natural error is drawn, before it is scaled to the drift asked for
+# the drift at which ``vio_prior``'s error is drawn, before it is scaled to the drift asked for
 VIO_REFERENCE_DRIFT = 0.02
+# ``vio_prior``'s body-frame errors, 1 sigma before the common factor: scale, heading offset (rad),
+# heading rate (rad per metre flown); and the bounds that factor may not take them past: 3% scale
+# (monocular-inertial odometry resolves scale to about 1%), 2 deg of heading offset (a compass- or
+# GNSS-aligned start), 4 deg of heading change over the whole flight (gyro-bias drift of a few
+# degrees in minutes).
+VIO_UNIT = (0.01, math.radians(0.5), 1e-5, 0.01)
+VIO_BOUNDS = (0.03, math.radians(2.0), math.radians(4.0), 0.03)
+VIO_VELOCITY_CORR_M = 250.0
 
 
 class FlightPlanError(ValueError):
@@ -213,35 +221,79 @@ def onboard_height(z_true: np.ndarray, conf: dict, rng: np.random.Generator) -> 
 def vio_prior(
     xy_true: np.ndarray, conf: dict, rng: np.random.Generator
 ) -> tuple[np.ndarray, float]:
-    """A drifting VIO-like position prior. Returns the prior (N, 2) and the drift fraction drawn.
+    """A drifting VIO-like position prior. Returns the prior (N, 2) and its final drift fraction.
 
-    The true increments are integrated with a scale error (1%, 1 sigma), a heading drift (1e-5 rad
-    per metre: 1.7 deg after 3 km) and random walk (0.002 rad per step), and white noise of 2% of
-    each step per axis: the odometry's natural error at the reference drift ``VIO_REFERENCE_DRIFT``. A linear ramp in the
-    distance flown then sets the error's end to exactly the reference drift times the distance,
-    in the direction the natural error ended in, and the whole error is scaled by
-    ``drift / VIO_REFERENCE_DRIFT``. So the final drift is exactly the fraction drawn, and the
-    prior's error from one step to the next stays the odometry's own (a few % of the step), where
-    scaling the natural error to its end would amplify it on a flight whose error happens to end
-    small (a loop that comes back near its start).
+    The odometry's error lives in its own body frame, as a real VIO's does. Each true increment
+    ``d`` is measured as ``(1 + s) R(theta) d`` plus white noise of 2% of the step per axis, where
+    ``s`` is a scale error and ``theta`` a heading error: an offset ``theta_0`` (the heading the
+    odometry started from) plus a rate per metre flown plus a random walk of 0.002 rad per step.
+    On top, a world-frame velocity error (1% of the step, Gauss-Markov, correlated over
+    ``VIO_VELOCITY_CORR_M`` of flight: the slowly wandering bias of an odometry over poor
+    texture). ``s``, ``theta_0``, the rate and the velocity error's size are drawn at
+    ``VIO_UNIT`` and multiplied by one factor, found by a scan and bisection, that brings the error
+    at the end of the flight to ``VIO_REFERENCE_DRIFT`` times the distance flown. The factor may
+    not take a parameter past its bound in ``VIO_BOUNDS``: a route whose errors cancel (a loop
+    back to its start, where scale and heading offset add nothing) then ends with less drift than
+    asked, and the fraction returned says how much. Finally the whole error is scaled by
+    ``drift / VIO_REFERENCE_DRIFT`` for the ``drift`` drawn from ``conf["vio_drift_fraction"]``,
+    so the error is exactly proportional to it.
+
+    The scale and heading errors turn with the path, and the velocity error wanders: nothing here
+    is a constant drift in the world frame (docs/twin.md, "Onboard sensors"). Until session 11 a
+    linear ramp in the distance flown set the end to the fraction drawn, which made most of the
+    prior's error a constant world-frame drift rate: the tracking filter's ``vio_drift_states``
+    model, which it then favoured.
     """
     inc = np.diff(xy_true, axis=0)
-    dist = np.concatenate([[0], np.cumsum(np.linalg.norm(inc, axis=1))])
-    scale = rng.normal(0, 0.01)
-    yaw_rate = rng.normal(0, 1e-5)  # rad per metre
-    heading_err = yaw_rate * dist[1:] + np.cumsum(rng.normal(0, 0.002, len(inc)))
-    c, s = np.cos(heading_err), np.sin(heading_err)
-    est_inc = (1 + scale) * np.stack(
-        [c * inc[:, 0] - s * inc[:, 1], s * inc[:, 0] + c * inc[:, 1]], -1
-    )
-    est_inc += rng.normal(0, 0.02, est_inc.shape) * np.linalg.norm(inc, axis=1, keepdims=True)
-    natural = np.concatenate([[[0.0, 0.0]], np.cumsum(est_inc - inc, axis=0)])
+    step = np.linalg.norm(inc, axis=1)
+    dist = np.concatenate([[0], np.cumsum(step)])
+    # scale, heading offset (rad), heading rate (rad per m), world-frame velocity error (per m)
+    unit = rng.standard_normal(4) * np.array(VIO_UNIT)
+    walk = np.cumsum(rng.normal(0, 0.002, len(inc)))
+    white = rng.normal(0, 0.02, inc.shape) * step[:, None]
+    # a unit Gauss-Markov sequence over the distance flown, correlated over VIO_VELOCITY_CORR_M
+    a = np.exp(-step / VIO_VELOCITY_CORR_M)
+    shocks = rng.standard_normal(inc.shape)
+    markov = np.empty(inc.shape)
+    state = rng.standard_normal(2)
+    for i in range(len(inc)):
+        state = a[i] * state + np.sqrt(1 - a[i] ** 2) * shocks[i]
+        markov[i] = state
     frac = float(rng.uniform(*conf["vio_drift_fraction"]))
     total = float(dist[-1])
     if total <= 0:
-        return xy_true.copy(), frac
-    end = float(np.linalg.norm(natural[-1]))
-    direction = natural[-1] / end if end > 1e-9 else np.array([1.0, 0.0])
-    ramp = (dist / total)[:, None] * (VIO_REFERENCE_DRIFT * total * direction - natural[-1])
-    err = (natural + ramp) * (frac / VIO_REFERENCE_DRIFT)
-    return xy_true + err, frac
+        return xy_true.copy(), 0.0
+
+    def error(k: float) -> np.ndarray:
+        scale, theta0, rate, velocity = k * unit
+        theta = theta0 + rate * dist[1:] + walk
+        c, s = np.cos(theta), np.sin(theta)
+        meas = (1 + scale) * np.stack(
+            [c * inc[:, 0] - s * inc[:, 1], s * inc[:, 0] + c * inc[:, 1]], -1
+        )
+        meas += velocity * markov * step[:, None]
+        return np.concatenate([[[0.0, 0.0]], np.cumsum(meas + white - inc, axis=0)])
+
+    bounds = np.array(VIO_BOUNDS) / np.array([1.0, 1.0, total, 1.0])  # the rate's is per flight
+    k_max = float(np.min(bounds / np.maximum(np.abs(unit), 1e-12)))
+    target = VIO_REFERENCE_DRIFT * total
+
+    def gap(k: float) -> float:
+        return float(np.linalg.norm(error(k)[-1])) - target
+
+    # the factor closest to 0 at which the end is on target (its sign is free: the draws' signs
+    # are); where none reaches it, the one that comes closest
+    ks = np.linspace(-k_max, k_max, 41)
+    gaps = np.array([gap(k) for k in ks])
+    roots = [i for i in range(len(ks) - 1) if np.sign(gaps[i]) != np.sign(gaps[i + 1])]
+    if roots:
+        i = min(roots, key=lambda i: min(abs(ks[i]), abs(ks[i + 1])))
+        lo, hi = ks[i], ks[i + 1]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if np.sign(gap(mid)) == np.sign(gaps[i]) else (lo, mid)
+        k = 0.5 * (lo + hi)
+    else:
+        k = float(ks[np.argmin(np.abs(gaps))])
+    err = error(k) * (frac / VIO_REFERENCE_DRIFT)
+    return xy_true + err, float(np.linalg.norm(err[-1])) / total

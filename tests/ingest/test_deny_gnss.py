@@ -122,14 +122,18 @@ class TestTruthAndFrames:
 
 
 class TestPrior:
-    def test_final_drift_is_the_configured_fraction_of_distance(self, tmp_path):
+    def test_final_drift_is_about_the_configured_fraction_of_distance(self, tmp_path):
+        # the twin's model reaches the drift asked for unless the route cancels its body-frame
+        # errors or its noise alone overshoots (lightsout.twin.flights.vio_prior)
         xy = _track(300, "winding")
         dist = distance_flown(xy)
         for d in (0.01, 0.02, 0.05):
-            for seed in range(5):
+            ends = []
+            for seed in range(20):
                 p = denied_prior(xy, {**QUIET, "drift_per_m": d}, np.random.default_rng(seed))
-                assert np.hypot(*(p[-1] - xy[-1])) == pytest.approx(d * dist[-1], rel=1e-9)
+                ends.append(np.hypot(*(p[-1] - xy[-1])) / (d * dist[-1]))
                 assert np.array_equal(p[0], xy[0])
+            assert 0.8 < np.median(ends) < 1.25
 
     def test_drift_slope_against_the_parameter(self):
         xy = _track(300, "winding")
@@ -181,7 +185,9 @@ class TestPrior:
         out = read_flight(deny_gnss.main(conf, src.root, tmp_path / "out"))
         xy_t = out.truth[["x_m", "y_m"]].to_numpy()
         e = np.hypot(*(out.frames[["x_m", "y_m"]].to_numpy() - xy_t).T)
-        assert e[-1] == pytest.approx(0.03 * distance_flown(xy_t)[-1], rel=1e-6)
+        meta = out.meta["deny_gnss"]
+        assert meta["distance_flown_m"] == pytest.approx(distance_flown(xy_t)[-1], abs=1e-3)
+        assert 0.3 * 0.03 < e[-1] / meta["distance_flown_m"] < 2.0 * 0.03
 
     def test_same_seed_same_files(self, tmp_path):
         src = make_flight(tmp_path / "src")

@@ -21,7 +21,7 @@ TINY = {
     "model": {"encoder": "mobilenet_v2", "input_size": 64},
     "batch_size": 4,
     "lr": 3e-3,
-    "samples_per_epoch": 48,
+    "samples_per_epoch": 96,
     "epochs": 3,
     "precision": "fp32",
     "bn_momentum": None,
@@ -88,10 +88,11 @@ class TestTrain:
         assert torch.get_num_threads() == threads
 
     def test_learns_the_colour_mapping(self, trained, data):
-        # far above the 25% chance of 4 equally frequent classes, after only 36 steps (seeds 0-3
-        # give 72-89%; at 18 steps BatchNorm's running statistics still lag and it is a coin toss)
+        # far above the 25% chance of 4 equally frequent classes, after only 72 steps: 95.7% on
+        # one thread, 93.8% on two (session 11). At 36 steps it was 58.9% or 76.7% by the thread
+        # count alone: BatchNorm's running statistics still lagged, and the test sat on its edge.
         metrics = json.loads((trained.parent / "val_metrics.json").read_text())
-        assert metrics["pixel_accuracy"] > 0.6
+        assert metrics["pixel_accuracy"] > 0.8
 
     def test_resume_matches_straight_run(self, data, tmp_path):
         _, _, agg = data
