@@ -20,9 +20,10 @@ test. ``main(conf, flight_dir, out_dir)`` writes a copy of the flight in which:
 The prior (``denied_prior``) is the twin's onboard VIO model (``lightsout.twin.flights.vio_prior``):
 the true increments measured in the odometry's body frame with a scale error, a heading offset,
 drift and random walk, a slowly wandering velocity error and white noise, sized within physical
-bounds so that after the whole flight the error is ``drift_per_m`` times the distance flown (the
-twin's ``vio_drift_fraction``), or less on a route that cancels those errors (a loop back to its
-start). ``meta.json`` records the error at the last frame. From one step to the next it errs by
+bounds so that the largest error along the flight is ``drift_per_m`` times the distance flown
+(the twin's ``vio_drift_fraction``), or less on a route that cancels those errors (a loop back to
+its start), or more on a flight of many close frames, whose per-frame noise alone drifts further.
+``flight.yaml`` records the error at the last frame and the largest. From one step to the next it errs by
 the odometry's own few per cent of the step (``tools/prior_roughness.py``; docs/twin.md). On top of it: the track is turned clockwise
 (seen from above, the sense of DJI yaw) by ``heading_bias_deg`` about the start, the start is
 moved by ``start_offset_m`` (east, north), and white noise of ``noise_m`` (per axis, 1 sigma) is
@@ -30,7 +31,7 @@ added per frame. The prior is integrated in ``frames.csv`` row order (ingest sor
 
 Config keys (``default_conf``):
 
-- ``drift_per_m``: final drift as a fraction of the distance flown (0.02 = 2 m per 100 m).
+- ``drift_per_m``: largest drift as a fraction of the distance flown (0.02 = 2 m per 100 m).
 - ``heading_bias_deg``: constant heading error of the odometry frame, clockwise positive.
 - ``noise_m``: per-axis white noise per frame (m, 1 sigma).
 - ``start_offset_m``: ``[east, north]`` error of the prior's start (m); 0 = the true start.
@@ -102,8 +103,8 @@ def denied_prior(xy_true: np.ndarray, conf: dict, rng: np.random.Generator) -> n
 
     Returns:
         (N, 2) prior positions. With ``heading_bias_deg = noise_m = 0`` and no start offset, the
-        error at the last frame is ``drift_per_m`` times the distance flown on most routes, less
-        on one that cancels the odometry's errors; the error is proportional to ``drift_per_m``.
+        largest error is about ``drift_per_m`` times the distance flown (less on a route that
+        cancels the odometry's errors); the error is proportional to ``drift_per_m``.
     """
     xy_true = np.asarray(xy_true, float)
     if xy_true.ndim != 2 or xy_true.shape[1] != 2 or len(xy_true) == 0:
@@ -362,7 +363,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--drift-per-m", type=float, default=d["drift_per_m"],
-        help="final drift as a fraction of the distance flown (default %(default)s)",
+        help="largest drift as a fraction of the distance flown (default %(default)s)",
     )  # fmt: skip
     parser.add_argument(
         "--heading-bias-deg", type=float, default=d["heading_bias_deg"],

@@ -21,9 +21,10 @@ Onboard errors (``ONBOARD_DEFAULTS``), justified from sensor specifications:
   (0.1 m).
 - VIO prior: monocular VIO drifts 1-3% of the distance flown (the paper's figure); we measure the
   true increments in the odometry's body frame, with a scale error, a heading offset, a heading
-  drift and random walk, and white noise of 2% of each step. One factor on the scale and heading
-  errors, within physical bounds, sets the final drift to a uniform draw in
-  ``vio_drift_fraction``; a route that cancels those errors ends with less (``vio_prior``).
+  drift and random walk, a wandering world-frame velocity error, and white noise of 2% of each
+  step. One factor on those errors, within physical bounds, sets the largest error along the
+  flight to a uniform draw in ``vio_drift_fraction`` times the distance flown; a route that
+  cancels them drifts less (``vio_prior``).
 """
 
 from __future__ import annotations
@@ -221,7 +222,11 @@ def onboard_height(z_true: np.ndarray, conf: dict, rng: np.random.Generator) -> 
 def vio_prior(
     xy_true: np.ndarray, conf: dict, rng: np.random.Generator
 ) -> tuple[np.ndarray, float]:
-    """A drifting VIO-like position prior. Returns the prior (N, 2) and its final drift fraction.
+    """A drifting VIO-like position prior. Returns the prior (N, 2) and its drift fraction.
+
+    The drift fraction is the largest error along the flight over the distance flown: a prior
+    that drifts "2% of the distance flown" is never more than that off, and usually most off at
+    the end.
 
     The odometry's error lives in its own body frame, as a real VIO's does. Each true increment
     ``d`` is measured as ``(1 + s) R(theta) d`` plus white noise of 2% of the step per axis, where
@@ -230,11 +235,12 @@ def vio_prior(
     On top, a world-frame velocity error (1% of the step, Gauss-Markov, correlated over
     ``VIO_VELOCITY_CORR_M`` of flight: the slowly wandering bias of an odometry over poor
     texture). ``s``, ``theta_0``, the rate and the velocity error's size are drawn at
-    ``VIO_UNIT`` and multiplied by one factor, found by a scan and bisection, that brings the error
-    at the end of the flight to ``VIO_REFERENCE_DRIFT`` times the distance flown. The factor may
-    not take a parameter past its bound in ``VIO_BOUNDS``: a route whose errors cancel (a loop
-    back to its start, where scale and heading offset add nothing) then ends with less drift than
-    asked, and the fraction returned says how much. Finally the whole error is scaled by
+    ``VIO_UNIT`` and multiplied by one factor, found by a scan and bisection, that brings the
+    largest error along the flight to ``VIO_REFERENCE_DRIFT`` times the distance flown. The factor
+    may not take a parameter past its bound in ``VIO_BOUNDS``: a route whose errors cancel (a loop
+    back to its start, where scale and heading offset add nothing) then drifts less than asked,
+    and the fraction returned says how much. On such a route the error at the end is smaller than
+    the largest one. Finally the whole error is scaled by
     ``drift / VIO_REFERENCE_DRIFT`` for the ``drift`` drawn from ``conf["vio_drift_fraction"]``,
     so the error is exactly proportional to it.
 
@@ -279,9 +285,9 @@ def vio_prior(
     target = VIO_REFERENCE_DRIFT * total
 
     def gap(k: float) -> float:
-        return float(np.linalg.norm(error(k)[-1])) - target
+        return float(np.linalg.norm(error(k), axis=1).max()) - target
 
-    # the factor closest to 0 at which the end is on target (its sign is free: the draws' signs
+    # the factor closest to 0 at which the largest error is on target (its sign is free: the draws' signs
     # are); where none reaches it, the one that comes closest
     ks = np.linspace(-k_max, k_max, 41)
     gaps = np.array([gap(k) for k in ks])
@@ -296,4 +302,4 @@ def vio_prior(
     else:
         k = float(ks[np.argmin(np.abs(gaps))])
     err = error(k) * (frac / VIO_REFERENCE_DRIFT)
-    return xy_true + err, float(np.linalg.norm(err[-1])) / total
+    return xy_true + err, float(np.linalg.norm(err, axis=1).max()) / total

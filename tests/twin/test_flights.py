@@ -24,7 +24,7 @@ def _drift(xy: np.ndarray, seeds: range, fraction: float = 0.02) -> np.ndarray:
 
 
 @pytest.mark.parametrize("track", [_loop, _line], ids=["loop", "line"])
-def test_fraction_returned_is_the_final_error(track):
+def test_fraction_returned_is_the_largest_error(track):
     xy = track()
     dist = np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
     for seed in range(20):
@@ -32,7 +32,7 @@ def test_fraction_returned_is_the_final_error(track):
             xy, {"vio_drift_fraction": [0.01, 0.03]}, np.random.default_rng(seed)
         )
         assert np.array_equal(prior[0], xy[0])
-        assert np.hypot(*(prior[-1] - xy[-1])) == pytest.approx(frac * dist, rel=1e-9)
+        assert np.hypot(*(prior - xy).T).max() == pytest.approx(frac * dist, rel=1e-9)
         assert 0.0 < frac <= 0.03 + 1e-9
 
 
