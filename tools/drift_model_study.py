@@ -6,7 +6,8 @@ the distance flown, which is exactly a constant world-frame drift rate: the filt
 path. So this study flies the twin's true night routes (``<data>/twin/<site>/flights/night``)
 under two kinds of odometry:
 
-* ``twin``: the flight's own prior (``frames.csv``);
+* ``twin``: the flight's own prior (``frames.csv``), one draw of the twin's model;
+* ``vio``: a new draw of the twin's model (``vio_prior`` at ``vio_drift_fraction``) per seed;
 * ``heading``: ``lightsout.tracking.synthetic.drifting_prior``, a heading bias (1-sigma
   ``--heading-deg``), a scale error (1-sigma 1 %) and a 1 % random walk per metre: no ramp;
 
@@ -30,6 +31,7 @@ import yaml
 
 from lightsout.tracking.fuse import fuse
 from lightsout.tracking.synthetic import drifting_prior, simulate_fixes
+from lightsout.twin.flights import ONBOARD_DEFAULTS, vio_prior
 
 FILTERS = {
     "position only": {},
@@ -50,6 +52,7 @@ def main() -> None:
     ap.add_argument("--sites", nargs="+", default=["pier", "vic", "city", "west"])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--heading-deg", type=float, default=2.0)
+    ap.add_argument("--models", nargs="+", default=["twin", "vio", "heading"])
     args = ap.parse_args()
     stage = (yaml.safe_load(args.params.read_text()).get("track") or {}).get("conf") or {}
     base = {k: v for k, v in (stage.get("filter") or {}).items()
@@ -60,7 +63,8 @@ def main() -> None:
         + "  ".join(f"{n:>22s}" for n in FILTERS)
         + "   (mean / worst RMSE_2D, m)"
     )
-    for model in ("twin", "heading"):
+    vio_conf = {"vio_drift_fraction": ONBOARD_DEFAULTS["vio_drift_fraction"]}
+    for model in args.models:
         for site in args.sites:
             night = args.data / "twin" / site / "flights" / "night"
             truth = pd.read_csv(night / "truth" / "poses.csv", dtype={"frame_id": str})
@@ -71,6 +75,12 @@ def main() -> None:
                 rng = np.random.default_rng([seed, 7])
                 if model == "twin":
                     prior = own[["frame_id", "time_s", "x_m", "y_m"]]
+                elif model == "vio":
+                    xy = truth[["x_m", "y_m"]].to_numpy(float)
+                    prior = truth.copy()
+                    prior[["x_m", "y_m"]] = vio_prior(
+                        xy, vio_conf, np.random.default_rng([seed, 11])
+                    )[0]
                 else:
                     prior = drifting_prior(
                         truth, rng, rng.normal(0, args.heading_deg), rng.normal(0, 0.01), 0.01

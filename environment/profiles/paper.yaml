@@ -36,20 +36,22 @@ localize:
     huber_4px_10px: {loss: {huber_delta_px: 4.0, clamp_px: 10.0}}
 track:
   conf:
-    # vio_drift_states: true (session 10): the position and the odometry's world-frame drift rate.
-    # The twin's prior drifts smoothly (its error ends on a ramp in the distance flown, a constant
-    # drift rate), and consecutive steps err alike; on session 10's run this held vic's closed
-    # loop at 1.90 m where the position-only filter lost it (9.59 m), at a cost of 0.14 m on pier
-    # (docs/tracking.md, "Session 10"). vio_bias_states (heading and scale, exclusive with it)
-    # lost on the twin (sessions 8 and 10) but wins on an odometry that errs by heading
-    # (tools/drift_model_study.py): a real VIO whose drift is mostly heading may want that instead
+    # vio_bias_states: true (session 11): the position and the odometry's heading and scale
+    # errors. Since session 11 the twin's prior errs in the odometry's body frame (scale, heading
+    # offset, drift and walk) plus a wandering velocity error; over 40 draws of it per site with
+    # simulated fixes these states beat position only by 0.4-0.7 m and the drift-rate states
+    # (session 10's choice, made when the prior's error was a world-frame ramp) by 0.7-1.0 m
+    # (tools/drift_model_study.py --models vio; chosen before the pipeline's own tracks were seen,
+    # docs/tracking.md, "Session 11"). vio_drift_states (exclusive with it) suits an odometry
+    # whose error keeps one world direction; position only, the library default, neither
     # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: the twin's VIO model
-    # errs 0.028 per metre per axis (RMS over 200 seeds on the default night paths,
-    # tools/prior_roughness.py), the library default 0.03 (the paper's 1-3% drift); a real flight
-    # takes its VIO's figure
+    # errs 0.040 per metre per axis since session 11 (0.028 before; RMS over 200 seeds on the
+    # default night paths, tools/prior_roughness.py), part of it the heading and scale the states
+    # carry; kept at the library default 0.03 (the paper's 1-3% drift); a real flight takes its
+    # VIO's figure
     # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
     # 6); on session 6's pier the track sat 12-14 m off for the three frames more that six took
-    filter: {vio_drift_states: true, drift_per_m: 0.03, reacquire_n: 3}
+    filter: {vio_bias_states: true, drift_per_m: 0.03, reacquire_n: 3}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     closed_loop: {enabled: true, yaw: {enabled: false}}
