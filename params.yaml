@@ -40,7 +40,7 @@ track:
     # errors. Since session 11 the twin's prior errs in the odometry's body frame (scale, heading
     # offset, drift and walk) plus a wandering velocity error; over 40 draws of it per site with
     # simulated fixes these states beat position only by 0.4-0.7 m and the drift-rate states
-    # (session 10's choice, made when the prior's error was a world-frame ramp) by 0.7-1.0 m
+    # (session 10's choice, made when the prior's error was a world-frame ramp) by 0.6-1.0 m
     # (tools/drift_model_study.py --models vio; chosen before the pipeline's own tracks were seen,
     # docs/tracking.md, "Session 11"). vio_drift_states (exclusive with it) suits an odometry
     # whose error keeps one world direction; position only, the library default, neither

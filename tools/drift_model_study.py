@@ -1,10 +1,10 @@
 """Which odometry model should the filter carry? Fused tracks over simulated fixes, per prior model.
 
-The twin's night prior (``lightsout.twin.flights.vio_prior``) ends its error on a linear ramp in
-the distance flown, which is exactly a constant world-frame drift rate: the filter's
-``vio_drift_states`` model. A real VIO drifts mostly by heading and scale, which rotate with the
-path. So this study flies the twin's true night routes (``<data>/twin/<site>/flights/night``)
-under two kinds of odometry:
+Until session 11 the twin's night prior (``lightsout.twin.flights.vio_prior``) ended its error on
+a linear ramp in the distance flown, which is exactly a constant world-frame drift rate: the
+filter's ``vio_drift_states`` model. A real VIO drifts mostly by heading and scale, which rotate
+with the path, and so does the twin's prior since session 11. This study flies the twin's true
+night routes (``<data>/twin/<site>/flights/night``) under several kinds of odometry:
 
 * ``twin``: the flight's own prior (``frames.csv``), one draw of the twin's model;
 * ``vio``: a new draw of the twin's model (``vio_prior`` at ``vio_drift_fraction``) per seed;
