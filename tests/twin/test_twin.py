@@ -60,7 +60,15 @@ class TestGeneration:
         (a, b) = (n.truth[["x_m", "y_m"]].to_numpy() for n in nights)
         assert a.shape == b.shape and not np.allclose(a, b, atol=1.0)
         fa, fb = (n.meta["vio_drift_fraction"] for n in nights)
-        assert 0.01 <= fa <= 0.03 and 0.01 <= fb <= 0.03 and fa != fb
+        assert fa != fb
+        for n, f in zip(nights, (fa, fb), strict=True):
+            # the fraction recorded is what the files show: the prior's largest error along the
+            # flight over the distance flown, at most the 3% the onboard defaults draw up to
+            truth = n.truth[["x_m", "y_m"]].to_numpy()
+            prior = n.frames[["x_m", "y_m"]].to_numpy()
+            flown = np.linalg.norm(np.diff(truth, axis=0), axis=1).sum()
+            assert np.hypot(*(prior - truth).T).max() / flown == pytest.approx(f, rel=1e-6)
+            assert 0.0 < f <= 0.03 + 1e-9
 
     def test_layout(self, tiny_site):
         site = load_site(tiny_site)
