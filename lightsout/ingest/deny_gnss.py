@@ -23,11 +23,11 @@ drift and random walk, a slowly wandering velocity error and white noise, sized 
 bounds so that the largest error along the flight is ``drift_per_m`` times the distance flown
 (the twin's ``vio_drift_fraction``), or less on a route that cancels those errors (a loop back to
 its start), or more on a flight of many close frames, whose per-frame noise alone drifts further.
-``flight.yaml`` records the error at the last frame and the largest. From one step to the next it errs by
-the odometry's own few per cent of the step (``tools/prior_roughness.py``; docs/twin.md). On top of it: the track is turned clockwise
-(seen from above, the sense of DJI yaw) by ``heading_bias_deg`` about the start, the start is
-moved by ``start_offset_m`` (east, north), and white noise of ``noise_m`` (per axis, 1 sigma) is
-added per frame. The prior is integrated in ``frames.csv`` row order (ingest sorts by time).
+``flight.yaml`` records the error at the last frame and the largest. From one step to the next
+it errs by the odometry's own few per cent of the step (``tools/prior_roughness.py``;
+docs/twin.md). On top of it: the track is turned clockwise (seen from above, the sense of DJI
+yaw) by ``heading_bias_deg`` about the start, the start is moved by ``start_offset_m`` (east,
+north), and white noise of ``noise_m`` (per axis, 1 sigma) is added per frame. The prior is integrated in ``frames.csv`` row order (ingest sorts by time).
 
 Config keys (``default_conf``):
 
