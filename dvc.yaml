@@ -2,13 +2,16 @@
 # params.yaml (one section per stage, each stage lists only its own), executed notebooks and rerun
 # recordings as outputs. `lightsout stage` runs a notebook with papermill, removes the stage's
 # outputs if it fails, and writes its wall time to data/timings/ (a metric).
-# Stages that gather every site list the four twin sites explicitly: keep them in step with `sites`.
+# A site (data/sites/<site>) comes from the `twin` stage (params.yaml twin.sites) or, for a real
+# site, from the `ingest` stage (ingest.sites: its DJI folders); `sites` lists the sites every
+# later stage runs. Stages that gather every site depend on the parent folders (data/sites,
+# data/map, ...), so adding a site needs no edit here.
 stages:
   twin:
-    foreach: ${sites}
+    foreach: ${twin.sites}
     do:
       cmd: >-
-        lightsout stage notebooks/01_twin.ipynb --section twin -p site=${item} -p out_dir=data/twin/${item} --out-notebook data/notebooks/01_twin_${item}.ipynb --outs data/twin/${item} --timing data/timings/twin_${item}.json
+        lightsout stage notebooks/01_twin.ipynb --section twin -p site=${item} -p out_dir=data/sites/${item} --out-notebook data/notebooks/01_twin_${item}.ipynb --outs data/sites/${item} --timing data/timings/twin_${item}.json
       deps:
         - notebooks/01_twin.ipynb
         - lightsout/twin
@@ -16,22 +19,45 @@ stages:
         - lightsout/flight.py
         - lightsout/recording.py
       params:
-        - twin
+        - twin.scale
+        - twin.seed
+        - twin.overrides
       outs:
-        - data/twin/${item}
+        - data/sites/${item}
         - data/notebooks/01_twin_${item}.ipynb
       metrics:
         - data/timings/twin_${item}.json:
+            cache: false
+  ingest:
+    foreach: ${ingest.sites}
+    do:
+      cmd: >-
+        lightsout stage notebooks/01_ingest.ipynb --section ingest -p site=${key} -p out_dir=data/sites/${key} --out-notebook data/notebooks/01_ingest_${key}.ipynb --outs data/sites/${key} --timing data/timings/ingest_${key}.json
+      deps:
+        - notebooks/01_ingest.ipynb
+        - ${item.mapping}
+        - ${item.pairs}
+        - ${item.night}
+        - ${item.correspondences}
+        - lightsout/ingest
+        - lightsout/segmentation/align.py
+        - lightsout/geometry
+        - lightsout/flight.py
+        - lightsout/recording.py
+      params:
+        - ingest.sites.${key}
+      outs:
+        - data/sites/${key}
+        - data/notebooks/01_ingest_${key}.ipynb
+      metrics:
+        - data/timings/ingest_${key}.json:
             cache: false
   aggregate:
     cmd: >-
       lightsout stage notebooks/02_aggregate.ipynb --section aggregate --key sites -p out_dir=data/seg/dataset --out-notebook data/notebooks/02_aggregate.ipynb --outs data/seg/dataset --timing data/timings/aggregate.json
     deps:
       - notebooks/02_aggregate.ipynb
-      - data/twin/pier
-      - data/twin/vic
-      - data/twin/city
-      - data/twin/west
+      - data/sites
       - lightsout/segmentation/aggregate.py
       - lightsout/segmentation/datasets.py
     params:
@@ -49,10 +75,7 @@ stages:
     deps:
       - notebooks/03_teacher.ipynb
       - data/seg/dataset
-      - data/twin/pier
-      - data/twin/vic
-      - data/twin/city
-      - data/twin/west
+      - data/sites
       - lightsout/segmentation
     params:
       - sites
@@ -69,10 +92,7 @@ stages:
     deps:
       - notebooks/04_align.ipynb
       - data/seg/teacher
-      - data/twin/pier
-      - data/twin/vic
-      - data/twin/city
-      - data/twin/west
+      - data/sites
       - lightsout/segmentation
     params:
       - sites
@@ -89,10 +109,7 @@ stages:
     deps:
       - notebooks/05_student.ipynb
       - data/seg/aligned
-      - data/twin/pier
-      - data/twin/vic
-      - data/twin/city
-      - data/twin/west
+      - data/sites
       - lightsout/segmentation
     params:
       - sites
@@ -107,10 +124,10 @@ stages:
     foreach: ${sites}
     do:
       cmd: >-
-        lightsout stage notebooks/06_reconstruct.ipynb --section reconstruct -p flight_dir=data/twin/${item}/flights/day_mapping -p out_dir=data/map/${item}/reconstruction --out-notebook data/notebooks/06_reconstruct_${item}.ipynb --outs data/map/${item}/reconstruction --timing data/timings/reconstruct_${item}.json
+        lightsout stage notebooks/06_reconstruct.ipynb --section reconstruct -p flight_dir=data/sites/${item}/flights/day_mapping -p out_dir=data/map/${item}/reconstruction --out-notebook data/notebooks/06_reconstruct_${item}.ipynb --outs data/map/${item}/reconstruction --timing data/timings/reconstruct_${item}.json
       deps:
         - notebooks/06_reconstruct.ipynb
-        - data/twin/${item}
+        - data/sites/${item}
         - lightsout/mapping
       params:
         - reconstruct
@@ -124,11 +141,11 @@ stages:
     foreach: ${sites}
     do:
       cmd: >-
-        lightsout stage notebooks/07_fuse.ipynb --section fuse -p reconstruction_dir=data/map/${item}/reconstruction -p flight_dir=data/twin/${item}/flights/day_mapping -p teacher=data/seg/teacher/train/best.pt -p out_dir=data/map/${item}/map --out-notebook data/notebooks/07_fuse_${item}.ipynb --outs data/map/${item}/map data/map/${item}/map_segmentation --timing data/timings/fuse_${item}.json
+        lightsout stage notebooks/07_fuse.ipynb --section fuse -p reconstruction_dir=data/map/${item}/reconstruction -p flight_dir=data/sites/${item}/flights/day_mapping -p teacher=data/seg/teacher/train/best.pt -p out_dir=data/map/${item}/map --out-notebook data/notebooks/07_fuse_${item}.ipynb --outs data/map/${item}/map data/map/${item}/map_segmentation --timing data/timings/fuse_${item}.json
       deps:
         - notebooks/07_fuse.ipynb
         - data/map/${item}/reconstruction
-        - data/twin/${item}
+        - data/sites/${item}
         - data/seg/teacher
         - lightsout/mapping
         - lightsout/segmentation/infer.py
@@ -145,11 +162,11 @@ stages:
     foreach: ${sites}
     do:
       cmd: >-
-        lightsout stage notebooks/08_localize.ipynb --section localize -p flight_dir=data/twin/${item}/flights/night -p map_dir=data/map/${item}/map/map -p student=data/seg/student/train/best.pt -p confusion=data/seg/student/confusion/confusion.json -p out_dir=data/loc/${item} --out-notebook data/notebooks/08_localize_${item}.ipynb --outs data/loc/${item} --timing data/timings/localize_${item}.json
+        lightsout stage notebooks/08_localize.ipynb --section localize -p flight_dir=data/sites/${item}/flights/night -p map_dir=data/map/${item}/map/map -p student=data/seg/student/train/best.pt -p confusion=data/seg/student/confusion/confusion.json -p out_dir=data/loc/${item} --out-notebook data/notebooks/08_localize_${item}.ipynb --outs data/loc/${item} --timing data/timings/localize_${item}.json
       deps:
         - notebooks/08_localize.ipynb
         - data/map/${item}/map
-        - data/twin/${item}
+        - data/sites/${item}
         - data/seg/student
         - lightsout/localization
         - lightsout/segmentation/infer.py
@@ -165,11 +182,11 @@ stages:
     foreach: ${sites}
     do:
       cmd: >-
-        lightsout stage notebooks/09_track.ipynb --section track -p fixes_csv=data/loc/${item}/estimates.csv -p flight_dir=data/twin/${item}/flights/night -p map_dir=data/map/${item}/map/map -p labels_dir=data/loc/${item}/segmentation/labels -p confusion=data/seg/student/confusion/confusion.json -p out_dir=data/track/${item} --out-notebook data/notebooks/09_track_${item}.ipynb --outs data/track/${item} --timing data/timings/track_${item}.json
+        lightsout stage notebooks/09_track.ipynb --section track -p fixes_csv=data/loc/${item}/estimates.csv -p flight_dir=data/sites/${item}/flights/night -p map_dir=data/map/${item}/map/map -p labels_dir=data/loc/${item}/segmentation/labels -p confusion=data/seg/student/confusion/confusion.json -p out_dir=data/track/${item} --out-notebook data/notebooks/09_track_${item}.ipynb --outs data/track/${item} --timing data/timings/track_${item}.json
       deps:
         - notebooks/09_track.ipynb
         - data/loc/${item}
-        - data/twin/${item}
+        - data/sites/${item}
         - data/map/${item}/map
         - data/seg/student
         - lightsout/tracking
@@ -187,26 +204,10 @@ stages:
       lightsout stage notebooks/10_evaluate.ipynb --section evaluate --key sites -p out_dir=data/report --out-notebook data/notebooks/10_evaluate.ipynb --outs data/report --timing data/timings/evaluate.json
     deps:
       - notebooks/10_evaluate.ipynb
-      - data/loc/pier
-      - data/loc/vic
-      - data/loc/city
-      - data/loc/west
-      - data/track/pier
-      - data/track/vic
-      - data/track/city
-      - data/track/west
-      - data/map/pier/map
-      - data/map/vic/map
-      - data/map/city/map
-      - data/map/west/map
-      - data/map/pier/reconstruction
-      - data/map/vic/reconstruction
-      - data/map/city/reconstruction
-      - data/map/west/reconstruction
-      - data/twin/pier
-      - data/twin/vic
-      - data/twin/city
-      - data/twin/west
+      - data/loc
+      - data/track
+      - data/map
+      - data/sites
       - data/seg/teacher
       - data/seg/student
       - lightsout/evaluation

@@ -127,6 +127,17 @@ class Flight:
         return R, C
 
 
+def has_truth_layer(flight_dir: str | Path, layer: str, camera: str) -> bool:
+    """Whether a flight folder holds a truth layer (``labels`` or ``depth``) for a camera.
+
+    The twin's flights have both; an ingested real flight has neither (at most ``truth/poses.csv``,
+    from ``deny-gnss``). Stages that score against true labels, or align pairs from true depth, ask
+    this first and report a flight without the layer instead of failing on its first frame.
+    """
+    d = Path(flight_dir) / "truth" / layer / camera
+    return d.is_dir() and any(d.glob("*.png"))
+
+
 def _check_columns(df: pd.DataFrame, required: list[str], path: Path) -> None:
     missing = [c for c in required if c not in df.columns]
     if missing:

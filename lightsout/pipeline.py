@@ -83,6 +83,35 @@ def resolve_parameters(
     return values
 
 
+def check_sites(params: dict, params_file: Path | str = "params.yaml") -> None:
+    """Every site in ``sites`` comes from exactly one stage: ``twin.sites`` or ``ingest.sites``.
+
+    ``dvc.yaml`` makes ``data/sites/<site>`` with the ``twin`` stage for each of ``twin.sites`` and
+    the ``ingest`` stage for each of ``ingest.sites``; later stages run over ``sites``. A name
+    in neither list would otherwise fail later as a missing folder, and one in both as DVC's
+    "output specified in two stages".
+
+    Raises:
+        ValueError: naming the sites at fault and the key to change.
+    """
+    if "sites" not in params:
+        return
+    twin = list((params.get("twin") or {}).get("sites") or [])
+    real = dict((params.get("ingest") or {}).get("sites") or {})
+    both = sorted(set(twin) & set(real))
+    if both:
+        raise ValueError(
+            f"{params_file}: {both} are in both twin.sites and ingest.sites; a site is generated "
+            "or ingested, not both"
+        )
+    orphans = [s for s in params["sites"] if s not in twin and s not in real]
+    if orphans:
+        raise ValueError(
+            f"{params_file}: sites {orphans} come from no stage: add each to twin.sites (a twin "
+            "preset) or to ingest.sites (a real site's DJI folders)"
+        )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("notebook", type=Path)
     p.add_argument(
@@ -117,6 +146,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import papermill as pm
 
+    check_sites(yaml.safe_load(args.params_file.read_text()) or {}, args.params_file)
     values = resolve_parameters(
         args.notebook, args.params_file, args.section, args.overrides, args.keys
     )

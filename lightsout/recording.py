@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rerun as rr
 
@@ -119,3 +120,67 @@ def record_training(
     rec.flush()
     rec.disconnect()
     return Path(path)
+
+
+def log_site_flights(rec: rr.RecordingStream, site_dir: Path, frames_per_flight: int = 4) -> None:
+    """A site's flights (``SITE/flights/<name>``): paths, shots, and a few frames per camera.
+
+    Paths and cameras follow the truth where the flight has it (the twin; a denied real night
+    flight's GNSS), else its own positions; a night flight's onboard prior is drawn beside its
+    truth. Each sample frame logs its image, and its true labels and depth where they exist.
+    """
+    from .flight import read_depth_png, read_flight
+
+    for name in ("day_mapping", "day_pairs", "night"):
+        fdir = Path(site_dir) / "flights" / name
+        if not fdir.exists():
+            continue
+        flight = read_flight(fdir)
+        t = flight.truth if flight.truth is not None else flight.frames
+        xyz = t[["x_m", "y_m", "z_m"]].to_numpy()
+        if flight.kind != "pairs":
+            rec.log(
+                f"world/flights/{name}/path_truth",
+                rr.LineStrips3D([xyz], colors=[(255, 255, 255)]),
+                static=True,
+            )
+        if flight.kind == "night" and flight.truth is not None:
+            prior = flight.frames[["x_m", "y_m", "height_m"]].to_numpy()
+            rec.log(
+                f"world/flights/{name}/path_prior",
+                rr.LineStrips3D([prior], colors=[(255, 140, 0)]),
+                static=True,
+            )
+        rec.log(f"world/flights/{name}/shots", rr.Points3D(xyz, radii=0.8), static=True)
+        idx = np.linspace(0, len(t) - 1, min(frames_per_flight, len(t))).round().astype(int)
+        angles = t[["gimbal_yaw_deg", "gimbal_pitch_deg", "gimbal_roll_deg"]].to_numpy(float)
+        posed = bool(np.isfinite(angles).all())  # photos without attitude: images, no cameras
+        for cam in flight.cameras:
+            R, C = flight.camera_pose(cam, t) if posed else (None, None)
+            for j, i in enumerate(idx):
+                fid = t.frame_id.iloc[i]
+                image_path = flight.image_path(cam, fid)
+                if image_path is None:
+                    continue
+                rec.set_time("frame", sequence=j)
+                ent = f"world/flights/{name}/{cam}"
+                if posed:
+                    log_camera(rec, ent, flight.cameras[cam], R[i], C[i])
+                img = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
+                if img is None:
+                    raise OSError(f"{image_path}: cannot read the image")
+                if img.ndim == 3:
+                    img = img[..., ::-1]
+                rec.log(f"{ent}/image", rr.Image(img))
+                labels = flight.truth_path("labels", cam, fid)
+                if labels.exists():
+                    rec.log(
+                        f"{ent}/segmentation",
+                        rr.SegmentationImage(cv2.imread(str(labels), cv2.IMREAD_UNCHANGED)),
+                    )
+                depth = flight.truth_path("depth", cam, fid)
+                if depth.exists():
+                    rec.log(
+                        f"{ent}/depth",
+                        rr.DepthImage(np.nan_to_num(read_depth_png(depth)), meter=1.0),
+                    )

@@ -53,6 +53,7 @@ def pipeline(tmp_path_factory) -> Path:
             (work / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / f, work / f)
     shutil.copy(work / "environment" / "profiles" / "tiny.yaml", work / "params.yaml")
+    _add_real_site(work, tmp_path_factory.mktemp("dji"))
     _run(["git", "init", "-q"], work)
     _run(["git", "-c", "user.email=ci@lightsout", "-c", "user.name=ci", "add", "-A"], work)
     _run(
@@ -61,6 +62,35 @@ def pipeline(tmp_path_factory) -> Path:
     )
     _run(["dvc", "repro"], work)
     return work
+
+
+REAL = "realcity"  # a real site: a tiny twin (another seed) written as DJI folders, then ingested
+_REAL_TWIN: dict = {}  # the twin behind it, whose truth the test may use
+
+
+def _add_real_site(work: Path, raw: Path) -> None:
+    """Declare a real site in the copy's params.yaml, from DJI folders outside the repository."""
+    from lightsout.twin import generate_site
+    from lightsout.twin.dji_export import export_site
+
+    twin = generate_site(raw / "twin", preset="city", scale="tiny", seed=1, recording=False)
+    _REAL_TWIN["root"] = Path(twin)
+    dji = export_site(twin, raw / "dji")
+    meta = yaml.safe_load((dji / "export.yaml").read_text())
+    params = yaml.safe_load((work / "params.yaml").read_text())
+    params["sites"].append(REAL)
+    params["ingest"]["sites"][REAL] = {
+        "mapping": str(dji / "mapping"),
+        "pairs": str(dji / "pairs"),
+        "night": str(dji / "night"),
+        "correspondences": str(dji / "correspondences.csv"),
+        "origin": meta["origin"],
+        "ingest": {
+            "geoid_undulation_m": meta["geoid_undulation_m"],
+            "calibration": str(dji / "calibration.yaml"),
+        },
+    }
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
 
 def test_outputs_exist_and_are_sane(pipeline):
@@ -72,7 +102,8 @@ def test_outputs_exist_and_are_sane(pipeline):
     for site in sites:
         est = pd.read_csv(d / "loc" / site / "estimates.csv", dtype={"frame_id": str})
         truth = pd.read_csv(
-            d / "twin" / site / "flights" / "night" / "truth" / "poses.csv", dtype={"frame_id": str}
+            d / "sites" / site / "flights" / "night" / "truth" / "poses.csv",
+            dtype={"frame_id": str},
         )
         assert len(est) == len(truth)  # every frame has a row, with a status
         assert est["status"].notna().all()
@@ -96,6 +127,44 @@ def test_outputs_exist_and_are_sane(pipeline):
         assert json.loads(t.read_text())["wall_s"] > 0
 
 
+def test_real_site_runs_through_every_stage(pipeline):
+    """The real site gets the twin sites' outputs, and what needs truth it lacks is reported."""
+    from lightsout.flight import read_flight
+    from lightsout.segmentation.align import correspondences_from_depth, fit_homography, transfer
+
+    d = pipeline / "data"
+    site = d / "sites" / REAL
+    assert yaml.safe_load((site / "site.yaml").read_text())["source"] == "real"
+    assert not (site / "flights" / "night" / "truth" / "labels").exists()
+    agg = json.loads((d / "seg" / "dataset" / "summary.json").read_text())["sources"]["twin"]
+    assert any(REAL in k for k in agg["skipped_folders"]), agg
+    assert (
+        f"{REAL}_day_pairs"
+        in json.loads((d / "seg" / "teacher" / "metrics.json").read_text())["heldout_skipped"]
+    )
+    assert (
+        f"{REAL}_night"
+        in json.loads((d / "seg" / "student" / "metrics.json").read_text())["night_skipped"]
+    )
+    # its homography, from the clicked pairs, against the one the twin's true depth gives
+    aligned = d / "seg" / "aligned" / f"{REAL}_day_pairs"
+    H = np.asarray(json.loads((aligned / "homography.json").read_text())["H_T_from_R"])
+    twin_pairs = read_flight(_REAL_TWIN["root"] / "flights" / "day_pairs")
+    H_true = fit_homography(*correspondences_from_depth(twin_pairs)).H_T_from_R
+    cam = twin_pairs.cameras["rgb"]
+    grid = np.stack(np.meshgrid(np.linspace(0, cam.width, 9), np.linspace(0, cam.height, 9)), -1)
+    grid = grid.reshape(-1, 2)
+    assert np.median(np.linalg.norm(transfer(H, grid) - transfer(H_true, grid), axis=1)) < 2.0
+    m = json.loads((d / "report" / "metrics.json").read_text())["localisation"][REAL]
+    assert m["frames"] >= 1 and 0 <= m["median_2d"] < 60.0
+    assert not (d / "map" / REAL / "reconstruction" / "evaluation.yaml").exists()  # no true surface
+    assert (d / "map" / REAL / "map" / "map" / "map.ply").exists()
+    assert f"Real sites: {REAL};" in (d / "report" / "report.md").read_text()
+    fit = json.loads((d / "seg" / "aligned" / "summary.json").read_text())["homography_fit"]
+    assert fit[f"{REAL}_day_pairs"]["correspondences"].endswith(f"{REAL}/correspondences.csv")
+    assert fit["city_day_pairs"]["correspondences"].startswith("automatic")
+
+
 def test_second_repro_is_a_no_op(pipeline):
     out = _run(["dvc", "status"], pipeline).stdout
     assert "up to date" in out.lower(), out
@@ -105,7 +174,7 @@ def test_recordings_read_back(pipeline):
     d = pipeline / "data"
     site = yaml.safe_load((pipeline / "params.yaml").read_text())["sites"][0]
     expected = {
-        d / "twin" / site / "twin.rrd": ["/world/site/mesh", "/world/flights/night/thermal/image"],
+        d / "sites" / site / "twin.rrd": ["/world/site/mesh", "/world/flights/night/thermal/image"],
         d / "seg" / "teacher" / "teacher.rrd": ["/samples"],
         d / "seg" / "student" / "student.rrd": ["/samples"],
         d / "loc" / site / "localize.rrd": ["/world/trajectory/estimate", "/world/uav/thermal"],
@@ -120,5 +189,8 @@ def test_recordings_read_back(pipeline):
         assert "AnnotationContext:context" in ents.get("/", set()), rrd
         for p in prefixes:
             assert any(e.startswith(p) for e in ents), (rrd, p, sorted(ents)[:20])
+    ents = read_entities(d / "sites" / REAL / "site.rrd")
+    assert "AnnotationContext:context" in ents.get("/", set())
+    assert any(e.startswith("/world/flights/night/thermal") for e in ents), sorted(ents)[:20]
     maps = list((d / "map" / site).rglob("*.rrd"))
     assert maps, "the map stages wrote no recording"

@@ -54,7 +54,7 @@ def main() -> None:
         cells = []
         for site in args.sites:
             fixes = read_fixes(args.data / "loc" / site / "estimates.csv")
-            frames = read_flight(args.data / "twin" / site / "flights" / "night").frames
+            frames = read_flight(args.data / "sites" / site / "flights" / "night").frames
             fused = fuse(fixes, frames, variant)
             truth = fixes.set_index("frame_id").loc[fused.frame_id, ["truth_x_m", "truth_y_m"]]
             err = np.hypot(*(fused[["x_m", "y_m"]].to_numpy() - truth.to_numpy()).T)

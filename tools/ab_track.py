@@ -47,7 +47,7 @@ def main() -> None:
             out = fuse_track.main(
                 conf,
                 d / "loc" / site / "estimates.csv",
-                d / "twin" / site / "flights" / "night",
+                d / "sites" / site / "flights" / "night",
                 args.out / f"v{i}" / site,
                 overwrite=True,
                 map_dir=d / "map" / site / "map" / "map",
@@ -62,7 +62,7 @@ def main() -> None:
                     cell.append(f"{track} {r.rmse_2d_m:.2f}/{r.median_2d_m:.2f}")
             loop = out / "closed_loop.csv"
             if loop.exists():
-                truth = read_flight(d / "twin" / site / "flights" / "night").truth
+                truth = read_flight(d / "sites" / site / "flights" / "night").truth
                 track = pd.read_csv(loop, dtype={"frame_id": str})
                 c = consistency(track, truth)  # its NEES needs no gate
                 cell.append(

@@ -45,7 +45,7 @@ def main() -> None:
     d = args.data
     inputs = {
         s: {
-            "flight": d / "twin" / s / "flights" / "night",
+            "flight": d / "sites" / s / "flights" / "night",
             "labelled_map": d / "map" / s / "map" / "labelled",
             "track": d / "track" / s / "closed_loop.csv",
         }

@@ -4,7 +4,7 @@ Until session 11 the twin's night prior (``lightsout.twin.flights.vio_prior``) e
 a linear ramp in the distance flown, which is exactly a constant world-frame drift rate: the
 filter's ``vio_drift_states`` model. A real VIO drifts mostly by heading and scale, which rotate
 with the path, and so does the twin's prior since session 11. This study flies the twin's true
-night routes (``<data>/twin/<site>/flights/night``) under several kinds of odometry:
+night routes (``<data>/sites/<site>/flights/night``) under several kinds of odometry:
 
 * ``twin``: the flight's own prior (``frames.csv``), one draw of the twin's model;
 * ``vio``: a new draw of the twin's model (``vio_prior`` at ``vio_drift_fraction``) per seed;
@@ -66,7 +66,7 @@ def main() -> None:
     vio_conf = {"vio_drift_fraction": ONBOARD_DEFAULTS["vio_drift_fraction"]}
     for model in args.models:
         for site in args.sites:
-            night = args.data / "twin" / site / "flights" / "night"
+            night = args.data / "sites" / site / "flights" / "night"
             truth = pd.read_csv(night / "truth" / "poses.csv", dtype={"frame_id": str})
             truth = truth[["frame_id", "time_s", "x_m", "y_m"]]
             own = pd.read_csv(night / "frames.csv", dtype={"frame_id": str})

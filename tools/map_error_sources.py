@@ -3,7 +3,7 @@ pipeline's map against an oracle map (the twin's true surface pruned to class tr
 also thinned), onboard against true attitude and height. Prints RMSE_2D, median and the share
 of frames > 5 m per combination. Example (docs/mapping.md, "Gap fill")::
 
-    python tools/map_error_sources.py data/twin/pier data/map/pier/map/map
+    python tools/map_error_sources.py data/sites/pier data/map/pier/map/map
 """
 
 from __future__ import annotations

@@ -52,7 +52,7 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=2, help="use every stride-th pixel")
     args = ap.parse_args()
     data = {
-        s: _features(args.data / "twin" / s / "flights" / args.flight, args.stride)
+        s: _features(args.data / "sites" / s / "flights" / args.flight, args.stride)
         for s in args.sites
     }
     n_cls = len(CLASSES)

@@ -6,7 +6,7 @@ RMS of each prior increment's error per metre of the step (what the tracking fil
 ``drift_per_m`` models), its 90th percentile, and the largest error along the flight as a fraction
 of the distance flown. Example (docs/twin.md)::
 
-    python tools/prior_roughness.py data/twin/*/flights/night/truth/poses.csv
+    python tools/prior_roughness.py data/sites/*/flights/night/truth/poses.csv
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=30.0, help="fixed search half-width (m)")
     args = ap.parse_args()
     for site in args.sites:
-        night = read_flight(args.data / "twin" / site / "flights" / "night")
+        night = read_flight(args.data / "sites" / site / "flights" / "night")
         truth = night.truth.set_index("frame_id")[["x_m", "y_m"]]
         prior = night.frames.set_index("frame_id")[["x_m", "y_m"]].loc[truth.index]
         err = np.hypot(*(prior.to_numpy() - truth.to_numpy()).T)

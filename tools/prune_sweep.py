@@ -72,7 +72,7 @@ def main() -> None:
     print("site  kept_%  agree_%  recall_%  rmse_2d_m  median_m  over_5m  variant")
     for site in args.sites:
         labelled = read_map(args.data / "map" / site / "map" / "labelled")
-        txyz, tcls, on_boundary = true_boundary(args.data / "twin" / site)
+        txyz, tcls, on_boundary = true_boundary(args.data / "sites" / site)
         for n, variant in enumerate(variants):
             r = prune_to_class_edges(labelled.xyz, labelled.cls, labelled.rgb, {**base, **variant})
             agree = label_agreement(r.xyz, r.cls, txyz, tcls, 0.5)["agreement"]
@@ -87,7 +87,7 @@ def main() -> None:
                 out = args.out / "loc" / f"{site}_{n}"
                 localize(
                     {**loc_conf, "record": False},
-                    args.data / "twin" / site / "flights" / "night",
+                    args.data / "sites" / site / "flights" / "night",
                     map_dir,
                     out,
                     labels_dir=args.data / "loc" / site / "segmentation" / "labels",

@@ -4,7 +4,7 @@ Copies ``data/seg/aligned`` with every image and label downscaled by ``--scale``
 thermal images, nearest for labels; 1 = as is), trains the student there with the ``student``
 stage's recipe (``--preset cpu``, 12 epochs of 600 samples at 128 px, from scratch) plus any
 ``--set KEY=VALUE`` overrides, then segments the centred 512x512 crop of every night frame of
-``data/twin/<site>/flights/night``, downscaled the same way, and prints the night mIoU per site and
+``data/sites/<site>/flights/night``, downscaled the same way, and prints the night mIoU per site and
 pooled, with the per-class IoU, against the twin's true night labels. ``--scale 0.25`` gives each
 128 px training crop the context of a whole 512 px pair; ``--set invert_prob=0.5`` trains with
 random thermal polarity. Example (docs/segmentation.md)::
@@ -69,7 +69,7 @@ def main() -> None:
     model, _ = models.load_checkpoint(best)
     pooled = np.zeros((8, 8), np.int64)
     for site in args.sites:
-        flight = read_flight(args.data / "twin" / site / "flights" / "night")
+        flight = read_flight(args.data / "sites" / site / "flights" / "night")
         cm = np.zeros((8, 8), np.int64)
         for fid in flight.frames.frame_id:
             img = cv2.imread(str(flight.image_path("thermal", fid)), cv2.IMREAD_UNCHANGED)

@@ -47,7 +47,7 @@ def main() -> None:
         args.out,
         preset=params["teacher"].get("preset"),
         student=False,
-        eval_flights=[args.data / "twin" / s / "flights" / "day_pairs" for s in sites],
+        eval_flights=[args.data / "sites" / s / "flights" / "day_pairs" for s in sites],
         eval_conf={"camera": "rgb"},
     )
     print("conf", conf, "->", result["checkpoint"])

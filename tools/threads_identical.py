@@ -5,7 +5,7 @@ Runs ``reconstruction.main`` on a flight with ``extraction_threads`` 1 and then 
 every table of the two COLMAP databases is equal row by row, and whether the dense clouds are the
 same bytes (docs/mapping.md). Example, on a default-scale site of a pipeline run::
 
-    python tools/threads_identical.py data/twin/pier/flights/day_mapping --out /tmp/threads
+    python tools/threads_identical.py data/sites/pier/flights/day_mapping --out /tmp/threads
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ the track's sigma and the drift-rate estimate (0 without ``vio_drift_states``). 
 mean and 1-sigma per step, and their lag-one autocorrelation (consecutive steps erring alike is
 what ``vio_drift_states`` models; docs/tracking.md, "Session 10"). Example::
 
-    python tools/track_frames.py data/track/vic/closed_loop.csv data/twin/vic/flights/night --prior
+    python tools/track_frames.py data/track/vic/closed_loop.csv data/sites/vic/flights/night --prior
 """
 
 from __future__ import annotations

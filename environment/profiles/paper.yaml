@@ -3,11 +3,17 @@
 # One section per stage; each stage reads only its own section (and `sites`).
 # Other profiles: environment/profiles/{tiny,paper}.yaml. Switch with one command:
 #   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
-sites: [pier, vic, city, west]  # keep in step with the gather stages of dvc.yaml
+sites: [pier, vic, city, west]  # every later stage runs these: twin sites and real sites (below)
 twin:
+  sites: [pier, vic, city, west]  # generated from these presets (lightsout/twin/presets.py)
   scale: paper  # tiny | default | paper (see lightsout/twin/presets.py)
   seed: 0
   overrides: {}
+ingest:
+  # real sites: name -> {mapping, pairs, night: folders of DJI JPEGs, correspondences: clicked
+  # RGB-thermal pairs CSV, origin: [lat, lon, h] or null, ingest: {...}, deny_gnss: {...}}
+  # (lightsout/ingest/site.py; docs/real_flights.md). Add the name to `sites`, not to twin.sites.
+  sites: {}
 aggregate:
   conf: {tile_size: 512}
   external: {}  # e.g. {flair: /data/FLAIR1, uavid: /data/uavid, vdd: /data/vdd, semantic_drone: /data/sdd}
@@ -16,7 +22,7 @@ teacher:
   conf: {device: auto}
 align:
   conf: {}
-  correspondences: ""  # a clicked-pairs CSV for real cameras; empty = automatic (twin)
+  correspondences: {}  # site -> pairs CSV, overriding data/sites/<site>/correspondences.csv
 student:
   preset: paper
   conf: {device: auto}

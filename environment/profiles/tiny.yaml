@@ -2,11 +2,17 @@
 # One section per stage; each stage reads only its own section (and `sites`).
 # Other profiles: environment/profiles/{tiny,paper}.yaml. Switch with one command:
 #   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
-sites: [pier, vic, city, west]  # keep in step with the gather stages of dvc.yaml
+sites: [pier, vic, city, west]  # every later stage runs these: twin sites and real sites (below)
 twin:
+  sites: [pier, vic, city, west]  # generated from these presets (lightsout/twin/presets.py)
   scale: tiny  # tiny | default | paper (see lightsout/twin/presets.py)
   seed: 0
   overrides: {}
+ingest:
+  # real sites: name -> {mapping, pairs, night: folders of DJI JPEGs, correspondences: clicked
+  # RGB-thermal pairs CSV, origin: [lat, lon, h] or null, ingest: {...}, deny_gnss: {...}}
+  # (lightsout/ingest/site.py; docs/real_flights.md). Add the name to `sites`, not to twin.sites.
+  sites: {}
 aggregate:
   conf: {tile_size: 128}
   external: {}  # e.g. {flair: /data/FLAIR1, uavid: /data/uavid, vdd: /data/vdd, semantic_drone: /data/sdd}
@@ -15,7 +21,7 @@ teacher:
   conf: {epochs: 2, samples_per_epoch: 400, model: {input_size: 128}}
 align:
   conf: {}
-  correspondences: ""  # a clicked-pairs CSV for real cameras; empty = automatic (twin)
+  correspondences: {}  # site -> pairs CSV, overriding data/sites/<site>/correspondences.csv
 student:
   preset: cpu
   conf: {epochs: 3, samples_per_epoch: 400, model: {input_size: 128}}

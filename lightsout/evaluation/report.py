@@ -436,6 +436,7 @@ def main(
     extras: Mapping[str, dict],
     out_dir: str | Path,
     tracking: Mapping[str, TrackingResult] | None = None,
+    sources: Mapping[str, str] | None = None,
 ) -> Path:
     """Write the report (see module docstring).
 
@@ -449,6 +450,8 @@ def main(
         out_dir: output folder (rewritten whole).
         tracking: site -> ``TrackingResult`` (the track stage's outputs), reported by
             ``tracking_section``; None or empty = no tracking section.
+        sources: site -> ``twin`` or ``real`` (a site ingested from DJI folders, whose truth is
+            the aircraft's GNSS); None = every site is a twin site.
     """
     c = merge_conf(default_conf, conf, "evaluate")
     out = Path(out_dir)
@@ -506,11 +509,23 @@ def main(
     gates = [*c["gates"], *c["our_gates"]]
     t2_corr = table_two(for_gates, gates=gates, corrected=True)
     t2_raw = table_two(for_gates, gates=gates, corrected=False)
-    lines = ["# lightsout on the digital twin: the paper's evaluation, reproduced", ""]
+    real = sorted(k for k, v in (sources or {}).items() if v == "real")
+    twin = [k for k in sites if k not in real]
+    title = "on the digital twin" if not real else "on the twin and on real sites"
+    lines = [f"# lightsout {title}: the paper's evaluation, reproduced", ""]
     lines += [
         "Every number below was produced by `dvc repro`; rerun it to regenerate this file.",
         "",
     ]
+    if real:
+        metrics["sources"] = {k: ("real" if k in real else "twin") for k in sites}
+        lines += [
+            f"Twin sites (exact truth): {', '.join(twin) or 'none'}. Real sites: "
+            f"{', '.join(real)}; their truth is the aircraft's own GNSS/RTK (errors include its "
+            "error), and they have no true labels or surface, so the segmentation and map scores "
+            "below come from the twin sites alone.",
+            "",
+        ]
     lines += [
         "## Table II: horizontal localisation accuracy (metres)",
         "",

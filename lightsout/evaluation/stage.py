@@ -2,7 +2,8 @@
 
 Inputs, all produced by the pipeline (``dvc.yaml`` declares each as a dependency):
 
-- ``{data_root}/twin/<site>/flights/night``: night flights with truth.
+- ``{data_root}/sites/<site>/flights/night``: night flights with truth (the twin's, or a real
+  site's GNSS), and ``site.yaml`` (``source: real`` for a real site).
 - ``{data_root}/loc/<site>/estimates.csv`` (+ ``labels/``, ``ablations/<name>/estimates.csv``).
 - ``{data_root}/map/<site>/map/map``: the pruned semantic map; ``.../reconstruction/report.yaml``,
   ``.../map/fusion.yaml``, ``.../map/evaluation.yaml``: map statistics.
@@ -31,7 +32,7 @@ from . import report
 logger = logging.getLogger(__name__)
 
 PRODUCER = {
-    "twin": "twin",
+    "sites": "twin (or ingest, for a real site)",
     "loc": "localize",
     "map": "reconstruct/fuse",
     "seg": "teacher/student",
@@ -47,6 +48,12 @@ def _need(path: Path, data_root: Path) -> Path:
             f"{path} is missing: the '{PRODUCER.get(part, part)}' stage should have written it (run `dvc repro`)"
         )
     return path
+
+
+def _site_source(site_dir: Path) -> str:
+    """``real`` for a site the ingest stage wrote (``site.yaml`` says so), else ``twin``."""
+    meta = site_dir / "site.yaml"
+    return (_read_any(meta).get("source") or "twin") if meta.exists() else "twin"
 
 
 def _read_any(path: Path) -> dict:
@@ -66,7 +73,7 @@ def evaluate_pipeline(
     for site in sites:
         loc = root / "loc" / site
         est = pd.read_csv(_need(loc / "estimates.csv", root), dtype={"frame_id": str})
-        flight = read_flight(_need(root / "twin" / site / "flights" / "night", root))
+        flight = read_flight(_need(root / "sites" / site / "flights" / "night", root))
         smap = read_map(_need(root / "map" / site / "map" / "map", root))
         ablations = {
             p.parent.name: pd.read_csv(p, dtype={"frame_id": str})
@@ -112,7 +119,8 @@ def evaluate_pipeline(
     }
     if timings:
         extras["timings"] = timings
-    return report.main(conf, results, seg, extras, out_dir, tracking=tracking)
+    sources = {site: _site_source(root / "sites" / site) for site in sites}
+    return report.main(conf, results, seg, extras, out_dir, tracking=tracking, sources=sources)
 
 
 def read_tracking(track_dir: Path, data_root: Path) -> report.TrackingResult:

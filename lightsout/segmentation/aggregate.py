@@ -156,6 +156,28 @@ def main(
             entry.update(status="absent", reason=f"folder {missing_roots[0]} does not exist")
             logger.warning("source %s: absent (folder %s does not exist)", name, missing_roots[0])
             continue
+        if name == "twin":
+            # a real site (ingested DJI flights) sits beside the twin sites with no true labels:
+            # it cannot teach the teacher, so it is reported and left out
+            unlabelled = [
+                r
+                for r in roots
+                if ds.twin_flight_dirs(r) and not ds.twin_has_labels(r, conf["twin_camera"])
+            ]
+            if unlabelled:
+                entry["skipped_folders"] = {
+                    str(r): "no true labels (a real site, or a flight without truth/labels)"
+                    for r in unlabelled
+                }
+                logger.warning(
+                    "source twin: %d folder(s) without true labels left out: %s",
+                    len(unlabelled),
+                    ", ".join(str(r) for r in unlabelled),
+                )
+                roots = [r for r in roots if r not in unlabelled]
+            if not roots:
+                entry.update(status="absent", reason="no folder holds true labels")
+                continue
         spec = ds.SOURCES[name]
         sconf = conf["sources"][name]
         table = ds.source_table(name, sconf["mapping"])

@@ -59,6 +59,7 @@ import cv2
 import numpy as np
 
 from .. import taxonomy as tx
+from ..flight import has_truth_layer
 
 logger = logging.getLogger(__name__)
 
@@ -410,6 +411,12 @@ def twin_flight_dirs(root: Path) -> list[Path]:
     if (root / "flights" / "day_mapping" / "flight.yaml").exists():
         return [root / "flights" / "day_mapping"]
     return []
+
+
+def twin_has_labels(root: Path, camera: str = "rgb") -> bool:
+    """Whether a twin-source folder holds true labels (a real site's flights do not)."""
+    dirs = twin_flight_dirs(Path(root))
+    return bool(dirs) and all(has_truth_layer(d, "labels", camera) for d in dirs)
 
 
 def _twin_pairs(root: Path, camera: str = "rgb") -> list[Pair]:

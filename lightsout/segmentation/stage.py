@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ..config import jsonable
+from ..flight import has_truth_layer
 from ..recording import record_training
 from . import align, evaluate, train
 
@@ -58,35 +59,52 @@ def train_and_evaluate(
     )
     if val is not None:
         metrics["val"] = val
+    key = "night" if student else "heldout"
+    cam = (eval_conf or {}).get("camera") or ("thermal" if student else "rgb")
+    scored = [f for f in eval_flights if has_truth_layer(f, "labels", cam)]
+    unscored = [f for f in eval_flights if f not in scored]
+    if unscored:
+        # real flights: nothing to score them against (their recording still shows predictions)
+        metrics[f"{key}_skipped"] = {
+            _flight_label(Path(f)): f"no true {cam} labels (a real flight)" for f in unscored
+        }
+        logger.warning(
+            "%s: %d flight(s) without true labels not scored: %s",
+            key,
+            len(unscored),
+            ", ".join(map(str, unscored)),
+        )
     flights_scores = []
-    for f in eval_flights:
+    for f in scored:
         d = evaluate.main(eval_conf, best, f, out / "eval" / _flight_label(Path(f)), overwrite=True)
         flights_scores.append(json.loads((Path(d) / "metrics.json").read_text()))
-    key = "night" if student else "heldout"
     if flights_scores:
         metrics[key] = _pool(flights_scores)
         metrics[f"{key}_per_flight"] = {
-            _flight_label(Path(f)): s["mean"]
-            for f, s in zip(eval_flights, flights_scores, strict=True)
+            _flight_label(Path(f)): s["mean"] for f, s in zip(scored, flights_scores, strict=True)
         }
     if student:
         # the paper's C: on the aligned daytime supervision set, against the pseudo-labels
         d = evaluate.main({"split": "all"}, best, data_dir, out / "confusion", overwrite=True)
         metrics["pseudo"] = json.loads((Path(d) / "metrics.json").read_text())
-        d = evaluate.main(
-            {"split": "all", "reference": "truth"},
-            best,
-            data_dir,
-            out / "eval" / "day_truth",
-            overwrite=True,
-        )
-        metrics["day"] = json.loads((Path(d) / "metrics.json").read_text())
+        if _manifest_has(data_dir, "truth"):
+            d = evaluate.main(
+                {"split": "all", "reference": "truth"},
+                best,
+                data_dir,
+                out / "eval" / "day_truth",
+                overwrite=True,
+            )
+            metrics["day"] = json.loads((Path(d) / "metrics.json").read_text())
+        else:
+            metrics["day_skipped"] = "no aligned frame has true thermal labels (real flights only)"
+            logger.warning("day: %s", metrics["day_skipped"])
     history = (
         json.loads((out / "train" / "history.json").read_text())
         if (out / "train" / "history.json").exists()
         else []
     )
-    samples = _samples(best, eval_flights[:2], student, eval_conf)
+    samples = _samples(best, (scored + unscored)[:2], student, eval_conf)
     record_training(
         out / recording,
         "lightsout_student" if student else "lightsout_teacher",
@@ -109,6 +127,12 @@ def train_and_evaluate(
             k: v["mean"] for k, v in metrics.items() if isinstance(v, dict) and "mean" in v
         },
     }
+
+
+def _manifest_has(data_dir: str | Path, column: str) -> bool:
+    """Whether any row of a data folder's ``manifest.csv`` has a non-empty ``column``."""
+    man = pd.read_csv(Path(data_dir) / "manifest.csv", dtype=str, keep_default_na=False)
+    return column in man and bool((man[column] != "").any())
 
 
 def _pool(scores: list[dict]) -> dict:
@@ -157,11 +181,8 @@ def _samples(
             if not student:
                 img = img[..., ::-1].copy()
             cls, _ = predict(model, img, 1 if student else 3, device)
-            truth = (
-                cv2.imread(str(fl.truth_path("labels", cam, fid)), cv2.IMREAD_UNCHANGED)
-                if fl.truth is not None
-                else None
-            )
+            tp = fl.truth_path("labels", cam, fid)
+            truth = cv2.imread(str(tp), cv2.IMREAD_UNCHANGED) if tp.exists() else None
             out.append(
                 {
                     "name": f"{_flight_label(Path(f))}_{fid}",
@@ -173,17 +194,55 @@ def _samples(
     return out
 
 
+def correspondences_for(
+    flight: str | Path, correspondences: str | Path | dict | None
+) -> str | None:
+    """The correspondence CSV for one pairs flight (None: automatic from true depth).
+
+    Raises:
+        ValueError: the flight gets no CSV and has no true thermal depth (a real flight), or a
+            CSV named for it does not exist.
+    """
+    f = Path(flight)
+    site = f.parent.parent.name if f.parent.name == "flights" else f.name
+    if isinstance(correspondences, dict):
+        chosen = correspondences.get(site, correspondences.get(str(flight)))
+    else:
+        chosen = correspondences or None
+    own = f.parent.parent / "correspondences.csv"  # a real site's clicked pairs (ingest)
+    if not chosen and f.parent.name == "flights" and own.is_file():
+        chosen = own
+    if chosen:
+        if not Path(chosen).is_file():
+            raise ValueError(f"{f}: its correspondences file {chosen} does not exist")
+        return str(chosen)
+    if not has_truth_layer(f, "depth", "thermal"):
+        raise ValueError(
+            f"{f} has no true thermal depth for automatic RGB-thermal pairs (a real flight): "
+            "click pairs on a few of its shots (lightsout align --record RGB THERMAL "
+            "--correspondences pairs.csv; docs/real_flights.md) and name the file in "
+            f"params.yaml, ingest.sites.{site}.correspondences"
+        )
+    return None
+
+
 def align_flights(
     conf: dict | None,
     flights: list[str],
     teacher: str | Path,
     out_dir: str | Path,
-    correspondences: str | Path | None = None,
+    correspondences: str | Path | dict | None = None,
 ) -> dict:
     """Align every pairs flight (one homography per flight: each is one camera pair) and merge.
 
-    Writes ``OUT/<flight label>/`` per flight and ``OUT/manifest.csv`` over all of them.
+    ``correspondences``: one CSV of clicked pairs for every flight (one camera pair flew them
+    all), or a mapping from site name (the folder above ``flights/``) or flight folder to its CSV.
+    A flight given none takes its site's ``correspondences.csv`` (a real site has one, from
+    ingest), or else automatic pairs from its true depth, which only the twin has.
+    Every flight is checked before any is aligned. Writes ``OUT/<flight label>/`` per flight and
+    ``OUT/manifest.csv`` over all of them.
     """
+    per_flight = {f: correspondences_for(f, correspondences) for f in flights}
     out = Path(out_dir)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
@@ -193,9 +252,7 @@ def align_flights(
     for f in flights:
         label = _flight_label(Path(f))
         d = Path(
-            align.main(
-                conf, f, teacher, tmp / label, correspondences=correspondences, overwrite=True
-            )
+            align.main(conf, f, teacher, tmp / label, correspondences=per_flight[f], overwrite=True)
         )
         man = pd.read_csv(d / "manifest.csv", dtype={"tile_id": str, "sample_id": str})
         for col in ("image", "label", "truth"):
@@ -203,11 +260,10 @@ def align_flights(
                 man[col] = [f"{label}/{p}" if isinstance(p, str) and p else "" for p in man[col]]
         man["tile_id"] = label + "_" + man["tile_id"].astype(str)
         parts.append(man)
-        summaries[label] = (
-            json.loads((d / "homography.json").read_text()).get("reprojection", None)
-            if (d / "homography.json").exists()
-            else None
-        )
+        fit = json.loads((d / "homography.json").read_text())
+        summaries[label] = {
+            k: fit[k] for k in ("n_points", "n_inliers", "rmse_px", "median_px", "correspondences")
+        }
     pd.concat(parts).to_csv(tmp / "manifest.csv", index=False)
     (tmp / "summary.json").write_text(
         json.dumps({"flights": flights, "homography_fit": summaries}, indent=1) + "\n"

@@ -1,0 +1,167 @@
+"""A real site from DJI folders (``lightsout.ingest.site``), rehearsed on a tiny twin written as DJI.
+
+``export_site`` writes the twin's truth poses into EXIF/XMP as an RTK aircraft would; ingesting the
+three folders back must give the twin's positions, attitude and intrinsics, a night flight whose
+truth is that GNSS and whose prior drifts, and no truth layer the real path cannot have. The
+later stages' helpers must take the site's clicked pairs and leave it out of label-based scoring.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from lightsout.flight import has_truth_layer, read_flight
+from lightsout.ingest.ingest_flight import IngestError
+from lightsout.ingest.site import ingest_site
+from lightsout.segmentation.align import (
+    correspondences_from_depth,
+    fit_homography,
+    read_correspondences,
+    transfer,
+)
+from lightsout.segmentation.stage import correspondences_for
+from lightsout.twin.dji_export import export_site
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory):
+    from lightsout.twin import generate_site
+
+    return generate_site(
+        tmp_path_factory.mktemp("site") / "city", preset="city", scale="tiny", seed=0
+    )
+
+
+@pytest.fixture(scope="module")
+def dji(twin, tmp_path_factory):
+    return export_site(twin, tmp_path_factory.mktemp("dji") / "city")
+
+
+def _conf(dji) -> dict:
+    meta = yaml.safe_load((dji / "export.yaml").read_text())
+    return {
+        "mapping": str(dji / "mapping"),
+        "pairs": str(dji / "pairs"),
+        "night": str(dji / "night"),
+        "correspondences": str(dji / "correspondences.csv"),
+        "origin": meta["origin"],
+        "ingest": {
+            "geoid_undulation_m": meta["geoid_undulation_m"],
+            "calibration": str(dji / "calibration.yaml"),
+        },
+    }
+
+
+@pytest.fixture(scope="module")
+def real(dji, tmp_path_factory):
+    return ingest_site(_conf(dji), tmp_path_factory.mktemp("real") / "realcity")
+
+
+def test_flights_come_back_as_the_twin_flew_them(twin, real):
+    for name in ("day_mapping", "day_pairs", "night"):
+        t, r = read_flight(twin / "flights" / name), read_flight(real / "flights" / name)
+        truth = t.truth.reset_index(drop=True)
+        # a real night flight's truth is its GNSS; day flights keep GNSS/RTK in frames.csv
+        got = (r.truth if name == "night" else r.frames).reset_index(drop=True)
+        assert len(got) == len(truth)
+        np.testing.assert_allclose(
+            got[["x_m", "y_m", "z_m"]].to_numpy(),
+            truth[["x_m", "y_m", "z_m"]].to_numpy(),
+            atol=2e-3,
+        )
+        for cam in r.cameras:
+            R, _ = r.camera_pose(cam, got)
+            # DJI metadata has no boresight: compare gimbal frames (the twin's mounting taken off)
+            R_t, _ = t.camera_pose(cam, truth)
+            np.testing.assert_allclose(R, R_t @ t.mountings[cam].R_gimbal_from_cam.T, atol=1e-6)
+            a, b = r.cameras[cam], t.cameras[cam]
+            assert (a.width, a.height) == (b.width, b.height)
+            np.testing.assert_allclose([a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy])
+            np.testing.assert_allclose(a.dist, b.dist)
+            assert not has_truth_layer(r.root, "labels", cam)
+            assert not has_truth_layer(r.root, "depth", cam)
+    night = read_flight(real / "flights" / "night")
+    assert set(night.frames.position_source) == {"vio"}
+    drift = np.hypot(
+        *(night.frames[["x_m", "y_m"]].to_numpy() - night.truth[["x_m", "y_m"]].to_numpy()).T
+    )
+    assert drift[-1] > 0.5  # the prior is not the truth
+    meta = yaml.safe_load((real / "site.yaml").read_text())
+    assert meta["source"] == "real"
+    assert meta["flights"]["night"]["frames"] == len(night.frames)
+
+
+def test_clicked_pairs_give_the_twins_homography(twin, real):
+    pairs = read_flight(twin / "flights" / "day_pairs")
+    H_true = fit_homography(*correspondences_from_depth(pairs)).H_T_from_R
+    H = fit_homography(*read_correspondences(real / "correspondences.csv")).H_T_from_R
+    cam = pairs.cameras["rgb"]
+    grid = np.stack(np.meshgrid(np.linspace(0, cam.width, 9), np.linspace(0, cam.height, 9)), -1)
+    err = np.linalg.norm(
+        transfer(H, grid.reshape(-1, 2)) - transfer(H_true, grid.reshape(-1, 2)), axis=1
+    )
+    assert np.median(err) < 1.0  # 40 clicks at 0.5 px noise
+
+
+def test_align_takes_the_sites_pairs_and_refuses_a_site_without(twin, real, tmp_path):
+    real_pairs = real / "flights" / "day_pairs"
+    assert correspondences_for(real_pairs, {}) == str(real / "correspondences.csv")
+    assert correspondences_for(twin / "flights" / "day_pairs", {}) is None  # automatic: depth
+    other = tmp_path / "clicks.csv"
+    shutil.copy(real / "correspondences.csv", other)
+    assert correspondences_for(real_pairs, {"realcity": str(other)}) == str(other)
+    bare = tmp_path / "bare"
+    shutil.copytree(real, bare)
+    (bare / "correspondences.csv").unlink()
+    with pytest.raises(ValueError, match=r"ingest.sites.bare.correspondences"):
+        correspondences_for(bare / "flights" / "day_pairs", {})
+    with pytest.raises(ValueError, match="does not exist"):
+        correspondences_for(real_pairs, {"realcity": str(tmp_path / "missing.csv")})
+
+
+def test_aggregate_leaves_the_real_site_out_and_says_so(twin, real, tmp_path):
+    from lightsout.segmentation import aggregate
+
+    conf = {"tile_size": 128, "expected_sources": ["twin"], "max_images_per_source": 6}
+    out = aggregate.main(conf, {"twin": [str(twin), str(real)]}, tmp_path / "agg")
+    summary = json.loads((out / "summary.json").read_text())
+    twin_src = summary["sources"]["twin"]
+    assert list(twin_src["skipped_folders"]) == [str(real)]
+    man = pd.read_csv(out / "manifest.csv")
+    assert len(man) > 0 and man.origin.str.startswith(str(twin)).all()
+    with pytest.raises(RuntimeError, match="no source yielded a tile.*no folder holds true labels"):
+        aggregate.main(conf, {"twin": [str(real)]}, tmp_path / "agg_real_only")
+
+
+def test_bad_sites_are_refused_and_leave_nothing(dji, real, tmp_path):
+    conf = _conf(dji)
+    before = sorted(p.name for p in real.iterdir())
+    for change, match in (
+        ({"night": None}, "needs night"),
+        ({"pairs": str(tmp_path / "nowhere")}, "pairs folder .* does not exist"),
+        ({"correspondences": None}, "needs correspondences"),
+        ({"origin": [44.0, -76.0]}, r"origin must be \[lat, lon, h\]"),
+    ):
+        with pytest.raises(IngestError, match=match):
+            ingest_site({**conf, **change}, real)
+    few = tmp_path / "few.csv"
+    pd.read_csv(dji / "correspondences.csv").iloc[:3].to_csv(few, index=False)
+    with pytest.raises(IngestError, match="3 pairs, a homography needs at least 4"):
+        ingest_site({**conf, "correspondences": str(few)}, real)
+    empty = tmp_path / "empty_night"
+    empty.mkdir()
+    with pytest.raises(IngestError):  # ingest finds no image: fails after two flights were written
+        ingest_site({**conf, "night": str(empty)}, real)
+    assert sorted(p.name for p in real.iterdir()) == before  # the earlier site is intact
+    assert not real.with_name(real.name + ".partial").exists()
+
+
+def test_export_refuses_a_folder_that_is_not_a_twin_site(real, tmp_path):
+    with pytest.raises(FileNotFoundError, match="not a twin site"):
+        export_site(real, tmp_path / "x")
