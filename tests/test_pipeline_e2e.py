@@ -71,25 +71,13 @@ _REAL_TWIN: dict = {}  # the twin behind it, whose truth the test may use
 def _add_real_site(work: Path, raw: Path) -> None:
     """Declare a real site in the copy's params.yaml, from DJI folders outside the repository."""
     from lightsout.twin import generate_site
-    from lightsout.twin.dji_export import export_site
+    from lightsout.twin.dji_export import export_site, ingest_site_conf
 
     twin = generate_site(raw / "twin", preset="city", scale="tiny", seed=1, recording=False)
     _REAL_TWIN["root"] = Path(twin)
-    dji = export_site(twin, raw / "dji")
-    meta = yaml.safe_load((dji / "export.yaml").read_text())
     params = yaml.safe_load((work / "params.yaml").read_text())
     params["sites"].append(REAL)
-    params["ingest"]["sites"][REAL] = {
-        "mapping": str(dji / "mapping"),
-        "pairs": str(dji / "pairs"),
-        "night": str(dji / "night"),
-        "correspondences": str(dji / "correspondences.csv"),
-        "origin": meta["origin"],
-        "ingest": {
-            "geoid_undulation_m": meta["geoid_undulation_m"],
-            "calibration": str(dji / "calibration.yaml"),
-        },
-    }
+    params["ingest"]["sites"][REAL] = ingest_site_conf(export_site(twin, raw / "dji"))
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
 

@@ -218,6 +218,23 @@ def export_site(
     return out
 
 
+def ingest_site_conf(export_dir: str | Path) -> dict:
+    """The ``params.yaml`` ``ingest.sites.<name>`` entry for an export (paths made absolute)."""
+    d = Path(export_dir).resolve()
+    meta = yaml.safe_load((d / "export.yaml").read_text())
+    return {
+        "mapping": str(d / "mapping"),
+        "pairs": str(d / "pairs"),
+        "night": str(d / "night"),
+        "correspondences": str(d / "correspondences.csv"),
+        "origin": meta["origin"],
+        "ingest": {
+            "geoid_undulation_m": meta["geoid_undulation_m"],
+            "calibration": str(d / "calibration.yaml"),
+        },
+    }
+
+
 def _write_clicks(pairs, path: Path, n: int, noise_px: float, rng: np.random.Generator) -> None:
     """``n`` well-spread RGB-thermal pixel pairs, as a careful user would click them."""
     from ..segmentation.align import correspondences_from_depth, write_correspondences
@@ -247,5 +264,7 @@ def run(args: argparse.Namespace) -> int:
         args.site, args.out, args.geoid_undulation, args.correspondences, args.click_noise,
         args.seed, overwrite=args.overwrite,
     )  # fmt: skip
-    print(out)
+    name = f"{Path(args.site).name}_dji"
+    print(f"# {out}: declare it in params.yaml (and add {name} to sites):")
+    print(yaml.safe_dump({"ingest": {"sites": {name: ingest_site_conf(out)}}}, sort_keys=False))
     return 0

@@ -26,7 +26,7 @@ from lightsout.segmentation.align import (
     transfer,
 )
 from lightsout.segmentation.stage import correspondences_for
-from lightsout.twin.dji_export import export_site
+from lightsout.twin.dji_export import export_site, ingest_site_conf
 
 
 @pytest.fixture(scope="module")
@@ -43,24 +43,9 @@ def dji(twin, tmp_path_factory):
     return export_site(twin, tmp_path_factory.mktemp("dji") / "city")
 
 
-def _conf(dji) -> dict:
-    meta = yaml.safe_load((dji / "export.yaml").read_text())
-    return {
-        "mapping": str(dji / "mapping"),
-        "pairs": str(dji / "pairs"),
-        "night": str(dji / "night"),
-        "correspondences": str(dji / "correspondences.csv"),
-        "origin": meta["origin"],
-        "ingest": {
-            "geoid_undulation_m": meta["geoid_undulation_m"],
-            "calibration": str(dji / "calibration.yaml"),
-        },
-    }
-
-
 @pytest.fixture(scope="module")
 def real(dji, tmp_path_factory):
-    return ingest_site(_conf(dji), tmp_path_factory.mktemp("real") / "realcity")
+    return ingest_site(ingest_site_conf(dji), tmp_path_factory.mktemp("real") / "realcity")
 
 
 def test_flights_come_back_as_the_twin_flew_them(twin, real):
@@ -140,7 +125,7 @@ def test_aggregate_leaves_the_real_site_out_and_says_so(twin, real, tmp_path):
 
 
 def test_bad_sites_are_refused_and_leave_nothing(dji, real, tmp_path):
-    conf = _conf(dji)
+    conf = ingest_site_conf(dji)
     before = sorted(p.name for p in real.iterdir())
     for change, match in (
         ({"night": None}, "needs night"),
