@@ -7,7 +7,10 @@
   aligned daytime set against the *true* thermal labels), ``night`` (night flights against true
   labels), ``pseudo`` (against the teacher's pseudo-labels), and writes the confusion file
   ``OUT/confusion/confusion.json`` computed, as in the paper, on the aligned daytime supervision set.
-- ``align_flights``: one aligned set per pairs flight, merged into one manifest.
+  Flights without true labels (a real site's) are not scored: ``heldout_skipped`` /
+  ``night_skipped`` name them, and ``day_skipped`` says when no aligned frame has true labels.
+- ``align_flights``: one aligned set per pairs flight, merged into one manifest; each flight's
+  correspondences from ``correspondences_for`` (clicked pairs, or automatic from true depth).
 """
 
 from __future__ import annotations
