@@ -225,20 +225,8 @@ stages:
       - data/timings/evaluate.json:
           cache: false
 
-plots:
-  - data/report/plots/errors_pier.csv:
-      x: edge_count
-      y: err_2d
-      template: scatter
-  - data/report/plots/errors_city.csv:
-      x: edge_count
-      y: err_2d
-      template: scatter
-  - data/report/plots/errors_vic.csv:
-      x: edge_count
-      y: err_2d
-      template: scatter
-  - data/report/plots/errors_west.csv:
+plots:  # one scatter per site (data/report/plots/errors/<site>.csv), however many sites
+  - data/report/plots/errors:
       x: edge_count
       y: err_2d
       template: scatter

@@ -8,7 +8,7 @@
   closed loop side by side, the yaw-injection study and the trajectory plots.
 - ``metrics.json``: the headline numbers for ``dvc metrics show`` (``tracking``: per site and track
   RMSE_2D, median, % > 5 m, longest excursion; ``yaw_study``: per site and injected level).
-- ``plots/``: ``errors_<site>.csv`` (per-frame error and edge count, for ``dvc plots``),
+- ``plots/``: ``errors/<site>.csv`` (per-frame error and edge count, for ``dvc plots``),
   ``trajectory_<site>.png`` (trajectory on the semantic map coloured by error),
   ``error_vs_edges.png`` and ``triplets_<site>.png`` (thermal / segmentation / map at truth),
   ``track_fused_<site>.png`` and ``track_closed_loop_<site>.png`` (the track stage's plots).
@@ -455,7 +455,7 @@ def main(
     """
     c = merge_conf(default_conf, conf, "evaluate")
     out = Path(out_dir)
-    (out / "plots").mkdir(parents=True, exist_ok=True)
+    (out / "plots" / "errors").mkdir(parents=True, exist_ok=True)
     joined = {}
     metrics: dict = {"localisation": {}, "segmentation": {}}
     for name, res in sites.items():
@@ -466,7 +466,7 @@ def main(
             j.get("edge_count", pd.Series(np.nan, index=j.index)) * c["gate_reference_pixels"] / pix
         )
         j[["frame_id", "err_2d", "edge_count"] + [k for k in ("status",) if k in j]].to_csv(
-            out / "plots" / f"errors_{name}.csv", index=False
+            out / "plots" / "errors" / f"{name}.csv", index=False
         )
         t = res.flight.truth
         tt = t.time_s.to_numpy()
