@@ -153,6 +153,14 @@ def test_real_site_runs_through_every_stage(pipeline):
     assert fit["city_day_pairs"]["correspondences"].startswith("automatic")
 
 
+def test_dvc_plots_and_metrics_cover_every_site(pipeline):
+    sites = yaml.safe_load((pipeline / "params.yaml").read_text())["sites"]
+    plots = json.loads(_run(["dvc", "plots", "show", "--json"], pipeline).stdout)["data"]
+    assert {f"data/report/plots/errors/{s}.csv" for s in sites} <= set(plots), sorted(plots)
+    metrics = json.loads(_run(["dvc", "metrics", "show", "--json"], pipeline).stdout)
+    assert REAL in json.dumps(metrics)
+
+
 def test_second_repro_is_a_no_op(pipeline):
     out = _run(["dvc", "status"], pipeline).stdout
     assert "up to date" in out.lower(), out
