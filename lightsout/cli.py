@@ -21,7 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "twin": ("lightsout.twin.cli", "generate a digital-twin site with day and night flights"),
     "twin-export": (
-        "lightsout.twin.dji_export",
+        "lightsout.ingest.dji_export",
         "write a twin site's flights as DJI photo folders (to rehearse the real-data path)",
     ),
     "ingest": (

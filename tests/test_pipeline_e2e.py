@@ -70,8 +70,8 @@ _REAL_TWIN: dict = {}  # the twin behind it, whose truth the test may use
 
 def _add_real_site(work: Path, raw: Path) -> None:
     """Declare a real site in the copy's params.yaml, from DJI folders outside the repository."""
+    from lightsout.ingest.dji_export import export_site, ingest_site_conf
     from lightsout.twin import generate_site
-    from lightsout.twin.dji_export import export_site, ingest_site_conf
 
     twin = generate_site(raw / "twin", preset="city", scale="tiny", seed=1, recording=False)
     _REAL_TWIN["root"] = Path(twin)

@@ -25,11 +25,11 @@ import yaml
 
 from lightsout import setup_logging
 from lightsout.flight import read_flight
+from lightsout.ingest.dji_export import export_site, ingest_site_conf
 from lightsout.ingest.site import ingest_site
 from lightsout.localization import stage as loc_stage
 from lightsout.mapping import stage as map_stage
 from lightsout.tracking import fuse_track
-from lightsout.twin.dji_export import export_site, ingest_site_conf
 
 
 def main() -> None:

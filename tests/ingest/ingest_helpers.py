@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from lightsout.twin.dji_export import write_dji_jpeg
+from lightsout.ingest.dji_export import write_dji_jpeg
 
 FIXTURES = Path(__file__).resolve().parents[2] / ".." / "shared" / "fixtures"
 
@@ -27,4 +27,4 @@ def needs_exiftool() -> str:
     return exe
 
 
-make_dji_jpeg = write_dji_jpeg  # the library's writer (lightsout/twin/dji_export.py)
+make_dji_jpeg = write_dji_jpeg  # the library's writer (lightsout/ingest/dji_export.py)

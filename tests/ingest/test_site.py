@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from lightsout.flight import has_truth_layer, read_flight
+from lightsout.ingest.dji_export import export_site, ingest_site_conf
 from lightsout.ingest.ingest_flight import IngestError
 from lightsout.ingest.site import ingest_site
 from lightsout.segmentation.align import (
@@ -26,7 +27,6 @@ from lightsout.segmentation.align import (
     transfer,
 )
 from lightsout.segmentation.stage import correspondences_for
-from lightsout.twin.dji_export import export_site, ingest_site_conf
 
 
 @pytest.fixture(scope="module")

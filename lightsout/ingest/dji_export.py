@@ -1,5 +1,8 @@
 """Write a twin site's flights as DJI photo folders, to rehearse the real-data path end to end.
 
+The inverse of ingestion, so it lives beside it (and outside ``lightsout/twin``, the twin stage's
+dependency: changing the exporter does not regenerate the twin sites).
+
 A real site reaches lightsout as three folders of DJI JPEGs (a day mapping flight, RGB-thermal
 pairs, a night flight) and nothing else: no true labels, no depth, no boresight. ``export_site``
 writes a twin site in exactly that form, so that ``lightsout ingest`` and the pipeline's ``ingest``
