@@ -9,8 +9,10 @@ figures from the same run, on the same night frames::
     python tools/real_path_rehearsal.py --run RUN --site city --out W
 
 ``RUN`` is a repository clone where ``dvc repro`` has run (its ``params.yaml`` and ``data/``).
-The two priors differ (the twin's onboard VIO against deny-gnss drawn from the same model), so the
-closed-loop rows compare tracks fed different priors; the single-frame fixes search about them.
+The real path's night flight is given the twin's own onboard prior and barometric height in place
+of deny-gnss's prior and the GNSS height, so both paths localise from the same onboard data and
+differ only in what the real path loses: the RGB-thermal boresight (DJI metadata has none), JPEG
+compression, metadata rounding, and a map rebuilt from the exported photos.
 """
 
 from __future__ import annotations
@@ -32,6 +34,24 @@ from lightsout.mapping import stage as map_stage
 from lightsout.tracking import fuse_track
 
 
+def _same_prior(twin_night: Path, real_night: Path) -> None:
+    """Give the real path's night flight the twin's onboard prior and barometric height.
+
+    deny-gnss draws its own prior, and ingest takes the height from GNSS; with the twin's, the two
+    paths localise from the same onboard data and differ only in what the real path loses.
+    """
+    twin = read_flight(twin_night).frames.reset_index(drop=True)
+    real = read_flight(real_night)
+    frames = real.frames.reset_index(drop=True)
+    if len(frames) != len(twin):
+        raise ValueError(f"{real_night}: {len(frames)} frames, the twin's night has {len(twin)}")
+    for col in ("x_m", "y_m", "height_m"):
+        frames[col] = twin[col].to_numpy()
+    lat, lon, _ = real.frame.enu_to_geodetic(frames[["x_m", "y_m", "z_m"]].to_numpy())
+    frames["lat"], frames["lon"] = lat, lon
+    frames.to_csv(real_night / "frames.csv", index=False, float_format="%.10g")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, required=True, help="a clone where dvc repro has run")
@@ -51,6 +71,7 @@ def main() -> None:
         {**ingest_site_conf(dji), "deny_gnss": {"drift_per_m": drift}},
         real,
     )
+    _same_prior(twin_site / "flights" / "night", real / "flights" / "night")
     print(f"export + ingest: {time.perf_counter() - t0:.0f} s")
     rec = a.out / "map" / "reconstruction"
     r = params["reconstruct"]

@@ -19,8 +19,9 @@ stage (params.yaml ``ingest.sites``) can be run, and scored, on data whose truth
 Each photo carries what a DJI aircraft writes: EXIF GPS (height above mean sea level, with the
 geoid undulation ``geoid_undulation_m`` taken off the twin's ellipsoidal heights), the drone-dji
 XMP packet (absolute and take-off-relative altitude, absolute gimbal angles, aircraft yaw) and the
-capture time to the millisecond. The pose written is the twin's truth, as an RTK aircraft records
-it. What the real path loses, it loses here too: the twin's RGB-thermal boresight (DJI metadata
+capture time to the millisecond. The pose written is what the aircraft recorded
+(``recorded_poses``): the twin's onboard attitude, its RTK positions by day, and at night its
+GNSS position (the twin's truth) in place of the VIO prior it keeps in ``frames.csv``. What the real path loses, it loses here too: the twin's RGB-thermal boresight (DJI metadata
 has none), its thermal depth (pairs come from ``correspondences.csv`` instead) and its labels.
 
 ``correspondences.csv`` stands in for clicking: well-spread pixel pairs on a few pairs shots,
@@ -39,6 +40,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 import yaml
 
 from ..flight import read_flight
@@ -176,7 +178,7 @@ def export_site(
             raise FileNotFoundError(f"{fl.root}: no truth/poses.csv to write as GNSS")
         start = t0 + timedelta(hours=2 if flight_name == "night" else 0)
         xmp = 'drone-dji:RtkFlag="50"' if flight_name != "night" else ""
-        for k, r in enumerate(fl.truth.itertuples()):
+        for k, r in enumerate(recorded_poses(fl).itertuples()):
             for cam in cameras:
                 src = fl.image_path(cam, r.frame_id)
                 if src is None:
@@ -219,6 +221,24 @@ def export_site(
     tmp.rename(out)
     logger.info("exported %s as DJI folders to %s: %s", site, out, counts)
     return out
+
+
+def recorded_poses(flight) -> pd.DataFrame:
+    """What a DJI aircraft would have written into each photo of a twin flight.
+
+    Its onboard estimates (``frames.csv``: attitude, and by day the RTK positions with their
+    noise), except that at night, where ``frames.csv`` holds the drifting VIO prior instead, the
+    position is the aircraft's GNSS, which the twin takes as exact (``truth/poses.csv``).
+    """
+    frames = flight.frames.reset_index(drop=True)
+    if flight.kind != "night":
+        return frames
+    pos = ["lat", "lon", "alt_m", "x_m", "y_m", "z_m"]
+    truth = flight.truth.set_index("frame_id")
+    if not set(frames.frame_id) <= set(truth.index):
+        raise FileNotFoundError(f"{flight.root}: frames without a truth pose")
+    frames[pos] = truth.loc[frames.frame_id, pos].to_numpy()
+    return frames
 
 
 def ingest_site_conf(export_dir: str | Path) -> dict:

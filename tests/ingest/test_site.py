@@ -1,9 +1,10 @@
 """A real site from DJI folders (``lightsout.ingest.site``), rehearsed on a tiny twin written as DJI.
 
-``export_site`` writes the twin's truth poses into EXIF/XMP as an RTK aircraft would; ingesting the
-three folders back must give the twin's positions, attitude and intrinsics, a night flight whose
-truth is that GNSS and whose prior drifts, and no truth layer the real path cannot have. The
-later stages' helpers must take the site's clicked pairs and leave it out of label-based scoring.
+``export_site`` writes what the twin's aircraft recorded into EXIF/XMP (onboard attitude, RTK by
+day, GNSS at night); ingesting the three folders back must give those positions and attitudes and
+the twin's intrinsics, a night flight whose truth is that GNSS and whose prior drifts, and no
+truth layer the real path cannot have. The later stages' helpers must take the site's clicked
+pairs and leave it out of label-based scoring.
 """
 
 from __future__ import annotations
@@ -51,15 +52,14 @@ def real(dji, tmp_path_factory):
 def test_flights_come_back_as_the_twin_flew_them(twin, real):
     for name in ("day_mapping", "day_pairs", "night"):
         t, r = read_flight(twin / "flights" / name), read_flight(real / "flights" / name)
-        truth = t.truth.reset_index(drop=True)
+        # what the aircraft recorded: the twin's onboard frames (attitude; RTK positions by
+        # day), but at night its GNSS position, which the twin takes as the truth
+        truth = t.frames.reset_index(drop=True)
+        xyz_true = (t.truth if name == "night" else t.frames)[["x_m", "y_m", "z_m"]].to_numpy()
         # a real night flight's truth is its GNSS; day flights keep GNSS/RTK in frames.csv
         got = (r.truth if name == "night" else r.frames).reset_index(drop=True)
         assert len(got) == len(truth)
-        np.testing.assert_allclose(
-            got[["x_m", "y_m", "z_m"]].to_numpy(),
-            truth[["x_m", "y_m", "z_m"]].to_numpy(),
-            atol=2e-3,
-        )
+        np.testing.assert_allclose(got[["x_m", "y_m", "z_m"]].to_numpy(), xyz_true, atol=2e-3)
         for cam in r.cameras:
             R, _ = r.camera_pose(cam, got)
             # DJI metadata has no boresight: compare gimbal frames (the twin's mounting taken off)
