@@ -6,13 +6,14 @@ twin's own drift fraction), and run through the pipeline's reconstruct, fuse, lo
 calls with the run's own teacher, student and stage parameters. Printed beside the twin path's
 figures from the same run, on the same night frames::
 
-    python tools/real_path_rehearsal.py --run RUN --site city --out W
+    python tools/real_path_rehearsal.py --run RUN --site city --out W [--no-boresight]
 
 ``RUN`` is a repository clone where ``dvc repro`` has run (its ``params.yaml`` and ``data/``).
 The real path's night flight is given the twin's own onboard prior and barometric height in place
 of deny-gnss's prior and the GNSS height, so both paths localise from the same onboard data and
-differ only in what the real path loses: the RGB-thermal boresight (DJI metadata has none), JPEG
-compression, metadata rounding, and a map rebuilt from the exported photos.
+differ only in what the real path loses: JPEG compression, metadata rounding, a map rebuilt from
+the exported photos, and with ``--no-boresight`` the RGB-thermal boresight (DJI metadata has none;
+the export's calibration.yaml carries it otherwise, as a calibrated user's would).
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ def main() -> None:
     p.add_argument("--run", type=Path, required=True, help="a clone where dvc repro has run")
     p.add_argument("--site", default="city")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--no-boresight", action="store_true",
+                   help="export without the cameras' mountings (an uncalibrated boresight)")  # fmt: skip
     a = p.parse_args()
     setup_logging()
     params = yaml.safe_load((a.run / "params.yaml").read_text())
@@ -64,7 +67,7 @@ def main() -> None:
     twin_site = d / "sites" / a.site
     night_meta = read_flight(twin_site / "flights" / "night").meta
     t0 = time.perf_counter()
-    dji = export_site(twin_site, a.out / "dji", overwrite=True)
+    dji = export_site(twin_site, a.out / "dji", overwrite=True, boresight=not a.no_boresight)
     real = a.out / "sites" / f"{a.site}_real"
     drift = float(night_meta["vio_drift_fraction"])
     ingest_site(

@@ -4,7 +4,7 @@ The inverse of ingestion, so it lives beside it (and outside ``lightsout/twin``,
 dependency: changing the exporter does not regenerate the twin sites).
 
 A real site reaches lightsout as three folders of DJI JPEGs (a day mapping flight, RGB-thermal
-pairs, a night flight) and nothing else: no true labels, no depth, no boresight. ``export_site``
+pairs, a night flight) and nothing else: no true labels, no depth. ``export_site``
 writes a twin site in exactly that form, so that ``lightsout ingest`` and the pipeline's ``ingest``
 stage (params.yaml ``ingest.sites``) can be run, and scored, on data whose truth is known::
 
@@ -12,7 +12,7 @@ stage (params.yaml ``ingest.sites``) can be run, and scored, on data whose truth
       mapping/DJI_0000_W.JPG ...          # day RGB, RTK-fixed positions (RtkFlag 50)
       pairs/DJI_0000_W.JPG, DJI_0000_T.JPG ...  # wide + thermal of one shot
       night/DJI_0000_T.JPG ...            # thermal R-JPEGs (APP3 raw counts), GNSS positions
-      calibration.yaml                    # the twin's intrinsics (what a calibrated user would have)
+      calibration.yaml                    # the twin's intrinsics and mountings (a calibrated user's)
       correspondences.csv                 # 40 RGB-thermal pairs (what a user would click)
       export.yaml                         # origin, geoid undulation, what was exported
 
@@ -21,8 +21,10 @@ geoid undulation ``geoid_undulation_m`` taken off the twin's ellipsoidal heights
 XMP packet (absolute and take-off-relative altitude, absolute gimbal angles, aircraft yaw) and the
 capture time to the millisecond. The pose written is what the aircraft recorded
 (``recorded_poses``): the twin's onboard attitude, its RTK positions by day, and at night its
-GNSS position (the twin's truth) in place of the VIO prior it keeps in ``frames.csv``. What the real path loses, it loses here too: the twin's RGB-thermal boresight (DJI metadata
-has none), its thermal depth (pairs come from ``correspondences.csv`` instead) and its labels.
+GNSS position (the twin's truth) in place of the VIO prior it keeps in ``frames.csv``. What
+the real path loses, it loses here too: the thermal depth (pairs come from
+``correspondences.csv`` instead), the labels, and with ``boresight=False`` the RGB-thermal
+boresight (DJI metadata has none; only a calibration gives it).
 
 ``correspondences.csv`` stands in for clicking: well-spread pixel pairs on a few pairs shots,
 from the twin's true thermal depth (``lightsout.segmentation.align.correspondences_from_depth``),
@@ -148,8 +150,12 @@ def export_site(
     click_noise_px: float = 0.5,
     seed: int = 0,
     overwrite: bool = False,
+    boresight: bool = True,
 ) -> Path:
     """Write ``site_dir`` (a twin site) as DJI folders under ``out_dir``; returns ``out_dir``.
+
+    ``boresight``: write the cameras' mountings into ``calibration.yaml`` (a user who calibrated
+    the RGB-thermal boresight); False leaves them out, so ingest takes identity mountings.
 
     Raises:
         FileExistsError: ``out_dir`` exists and ``overwrite`` is False.
@@ -202,6 +208,8 @@ def export_site(
                 counts[folder] = counts.get(folder, 0) + 1
             for cam in cameras:
                 calibration[cam] = fl.cameras[cam].to_dict()
+                if boresight:
+                    calibration[cam]["mounting"] = fl.mountings[cam].to_dict()
     pairs = read_flight(site / "flights" / "day_pairs")
     _write_clicks(pairs, tmp / "correspondences.csv", n_correspondences, click_noise_px, rng)
     (tmp / "calibration.yaml").write_text(yaml.safe_dump(calibration, sort_keys=False))
@@ -213,7 +221,8 @@ def export_site(
         "geoid_undulation_m": geoid_undulation_m,
         "images": counts,
         "correspondences": {"n": n_correspondences, "click_noise_px": click_noise_px},
-        "not_exported": ["true labels", "true depth", "the RGB-thermal boresight"],
+        "boresight_in_calibration": boresight,
+        "not_exported": ["true labels", "true depth"] + ([] if boresight else ["the boresight"]),
     }
     (tmp / "export.yaml").write_text(yaml.safe_dump(export, sort_keys=False))
     if out.exists():
@@ -279,13 +288,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--click-noise", type=float, default=0.5,
                    help="their noise, px per axis, 1 sigma (default 0.5)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-boresight", action="store_true",
+                   help="leave the cameras' mountings out of calibration.yaml (an uncalibrated user)")  # fmt: skip
     p.add_argument("--overwrite", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     out = export_site(
         args.site, args.out, args.geoid_undulation, args.correspondences, args.click_noise,
-        args.seed, overwrite=args.overwrite,
+        args.seed, overwrite=args.overwrite, boresight=not args.no_boresight,
     )  # fmt: skip
     name = f"{Path(args.site).name}_dji"
     print(f"# {out}: declare it in params.yaml (and add {name} to sites):")

@@ -17,7 +17,10 @@ Config keys (``default_conf``):
   and says so in ``flight.yaml`` (``vertical_datum``) and the summary. Over one site ``N`` is
   nearly constant, so the ENU frame is then shifted vertically by ``-N`` and nothing else.
 - ``cameras``: camera ids to ingest; images of other cameras are counted as skipped.
-- ``calibration``: a YAML file ``camera_id -> Camera.to_dict()`` that replaces the presets.
+- ``calibration``: a YAML file ``camera_id -> Camera.to_dict()`` that replaces the presets; an
+  entry may also hold ``mounting: {R_gimbal_from_cam, t_gimbal_from_cam}`` (``Mounting.to_dict``,
+  cv axes, the reference RGB camera's frame), a calibrated boresight; cameras without one get
+  the identity.
 - ``intrinsics_from_exif``: for a model with no preset, derive a distortion-free pinhole from
   the EXIF focal length (focal-plane resolution, or 35 mm equivalent); each use is a warning.
   ``False`` rejects such files.
@@ -257,20 +260,24 @@ def _plain_floats(cam: Camera) -> Camera:
     )  # fmt: skip
 
 
-def _load_calibration(path: str | None) -> dict[str, Camera]:
+def _load_calibration(path: str | None) -> tuple[dict[str, Camera], dict[str, Mounting]]:
+    """Intrinsics per camera id, and the mountings (boresight) the file gives (``mounting`` key)."""
     if path is None:
-        return {}
+        return {}, {}
     p = Path(path)
     raw = yaml.safe_load(p.read_text()) or {}
     if not isinstance(raw, dict):
         raise IngestError(f"{p}: expected a mapping camera id -> camera parameters")
-    out = {}
+    cams, mounts = {}, {}
     for cid, d in raw.items():
         try:
-            out[str(cid)] = Camera.from_dict(d)
+            d = dict(d)
+            if "mounting" in d:
+                mounts[str(cid)] = Mounting.from_dict(d.pop("mounting"))
+            cams[str(cid)] = Camera.from_dict(d)
         except (TypeError, ValueError) as e:
             raise IngestError(f"{p}: camera '{cid}': {e}") from e
-    return out
+    return cams, mounts
 
 
 def msl_to_ellipsoidal(
@@ -346,7 +353,7 @@ def main(
         )
     if conf["thermal_display"] not in ("gray_png", "copy"):
         raise IngestError("conf 'ingest.thermal_display' must be 'gray_png' or 'copy'")
-    calib = _load_calibration(conf["calibration"])
+    calib, calib_mountings = _load_calibration(conf["calibration"])
     report = IngestReport()
 
     files = _list_images(src)
@@ -524,7 +531,13 @@ def main(
     frames.pop("_file")
     frames = frames[FRAME_COLUMNS + EXTRA_COLUMNS + [f"image_{c}" for c in sorted(cameras)]]
 
-    mountings = {cid: Mounting() for cid in cameras}
+    mountings = {cid: calib_mountings.get(cid, Mounting()) for cid in cameras}
+    calibrated = sorted(set(calib_mountings) & set(cameras))
+    mounting_note = (
+        f"mountings of {calibrated} from the calibration file; the others identity"
+        if calibrated
+        else "identity mountings: boresight offsets between cameras not calibrated"
+    )
     meta = {
         "source": str(src.resolve()),
         "time_of_day": {"night": "night", "mapping": "day"}.get(kind, "unknown"),
@@ -535,7 +548,7 @@ def main(
         "camera_models": cam_model,
         "camera_yaw": f"{int(yaw_replaced.sum())} frames take the aircraft yaw (conf camera_yaw_from"
         f" {conf['camera_yaw_from']!r}); XMP GimbalYawDegree kept in xmp_gimbal_yaw_deg",
-        "mounting_note": "identity mountings: boresight offsets between cameras not calibrated",
+        "mounting_note": mounting_note,
         "ingest_conf": conf,
     }
     flight = Flight(

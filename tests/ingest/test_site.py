@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from lightsout.flight import has_truth_layer, read_flight
+from lightsout.ingest import ingest
 from lightsout.ingest.dji_export import export_site, ingest_site_conf
 from lightsout.ingest.ingest_flight import IngestError
 from lightsout.ingest.site import ingest_site
@@ -61,10 +62,12 @@ def test_flights_come_back_as_the_twin_flew_them(twin, real):
         assert len(got) == len(truth)
         np.testing.assert_allclose(got[["x_m", "y_m", "z_m"]].to_numpy(), xyz_true, atol=2e-3)
         for cam in r.cameras:
-            R, _ = r.camera_pose(cam, got)
-            # DJI metadata has no boresight: compare gimbal frames (the twin's mounting taken off)
-            R_t, _ = t.camera_pose(cam, truth)
-            np.testing.assert_allclose(R, R_t @ t.mountings[cam].R_gimbal_from_cam.T, atol=1e-6)
+            # the boresight came with the calibration file: the cameras' own poses agree
+            R, C = r.camera_pose(cam, got)
+            ref = truth.assign(x_m=xyz_true[:, 0], y_m=xyz_true[:, 1], z_m=xyz_true[:, 2])
+            R_t, C_t = t.camera_pose(cam, ref)
+            np.testing.assert_allclose(R, R_t, atol=1e-6)
+            np.testing.assert_allclose(C, C_t, atol=3e-3)
             a, b = r.cameras[cam], t.cameras[cam]
             assert (a.width, a.height) == (b.width, b.height)
             np.testing.assert_allclose([a.fx, a.fy, a.cx, a.cy], [b.fx, b.fy, b.cx, b.cy])
@@ -80,6 +83,15 @@ def test_flights_come_back_as_the_twin_flew_them(twin, real):
     meta = yaml.safe_load((real / "site.yaml").read_text())
     assert meta["source"] == "real"
     assert meta["flights"]["night"]["frames"] == len(night.frames)
+
+
+def test_without_the_boresight_ingest_takes_identity_mountings(twin, tmp_path):
+    dji = export_site(twin, tmp_path / "dji", boresight=False)
+    fl = ingest({**ingest_site_conf(dji)["ingest"], "kind": "night"}, dji / "night", tmp_path / "n")
+    t = read_flight(twin / "flights" / "night")
+    assert not np.allclose(t.mountings["thermal"].R_gimbal_from_cam, np.eye(3))  # the twin has one
+    np.testing.assert_array_equal(read_flight(fl).mountings["thermal"].R_gimbal_from_cam, np.eye(3))
+    assert "not calibrated" in read_flight(fl).meta["mounting_note"]
 
 
 def test_clicked_pairs_give_the_twins_homography(twin, real):
