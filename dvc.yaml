@@ -218,6 +218,7 @@ stages:
       - data/report/plots
       - data/report/trajectories
       - data/report/report.md
+      - data/report/report.rrd
       - data/notebooks/10_evaluate.ipynb
     metrics:
       - data/report/metrics.json:

@@ -171,7 +171,14 @@ def test_recordings_read_back(pipeline):
     site = yaml.safe_load((pipeline / "params.yaml").read_text())["sites"][0]
     expected = {
         d / "sites" / site / "twin.rrd": ["/world/site/mesh", "/world/flights/night/thermal/image"],
+        d / "seg" / "dataset" / "aggregate.rrd": ["/tiles/twin/image", "/classes/twin"],
         d / "seg" / "teacher" / "teacher.rrd": ["/samples"],
+        d / "seg" / "aligned" / "align.rrd": [
+            f"/align/{site}_day_pairs/thermal/transferred",
+            f"/align/{REAL}_day_pairs/thermal/points",
+            f"/align/{REAL}_day_pairs/crop/pseudo_label",
+        ],
+        d / "report" / "report.rrd": [f"/errors/{site}/err_2d", f"/trajectories/{REAL}/estimate"],
         d / "seg" / "student" / "student.rrd": ["/samples"],
         d / "loc" / site / "localize.rrd": ["/world/trajectory/estimate", "/world/uav/thermal"],
         d / "track" / site / "track.rrd": [

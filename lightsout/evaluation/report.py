@@ -13,6 +13,7 @@
   ``error_vs_edges.png`` and ``triplets_<site>.png`` (thermal / segmentation / map at truth),
   ``track_fused_<site>.png`` and ``track_closed_loop_<site>.png`` (the track stage's plots).
 - ``trajectories/<site>_{estimate,truth,prior}.tum``: TUM files (``evo_ape tum truth est``).
+- ``report.rrd``: every site's per-frame errors and trajectories (``lightsout.evaluation.recording``).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from ..flight import Flight  # noqa: E402
 from ..semantic_map import SemanticMap  # noqa: E402
 from ..taxonomy import CLASSES, colorize, palette  # noqa: E402
 from .metrics import accuracy_row, edge_bins_table, join_truth, table_two  # noqa: E402
+from .recording import record_report  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
@@ -685,6 +687,7 @@ def main(
     figs = sorted(p.name for p in (out / "plots").glob("*.png") if p.name not in embedded)
     lines += ["## Figures", ""] + [f"![{f}](plots/{f})" for f in figs] + [""]
     (out / "report.md").write_text("\n".join(lines))
+    record_report(out / "report.rrd", joined)
     (out / "metrics.json").write_text(
         json.dumps(jsonable(metrics), indent=1, sort_keys=True) + "\n"
     )

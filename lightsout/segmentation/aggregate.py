@@ -9,6 +9,7 @@ sample id, so tiles of one image never straddle the split) and writes::
     OUT/labels/<tile_id>.png     # uint8 class ids, 255 = ignore
     OUT/manifest.csv             # one row per tile (MANIFEST_COLUMNS)
     OUT/summary.json             # resolved conf, per-source counts, absent sources, bad files
+    OUT/aggregate.rrd            # rerun: a few tiles and the class histogram of each source
 
 Augmentation is applied inversely to source size (as the paper does): each source gets an
 ``augment_factor = min(max_augment_factor, n_tiles(largest) / n_tiles(source))`` written into
@@ -98,6 +99,7 @@ def main(
     sources: dict[str, str | Path | None],
     out_dir: str | Path,
     overwrite: bool = False,
+    recording: bool = True,
 ) -> Path:
     """Aggregate ``sources`` into tiles under ``out_dir``.
 
@@ -106,6 +108,7 @@ def main(
         sources: source name (a key of ``datasets.SOURCES``) -> its download folder, or a list of
             folders (their sample ids are prefixed by the folder name), None = absent.
         out_dir: output folder (written whole, via a temporary sibling).
+        recording: write ``OUT/aggregate.rrd`` (sample tiles and class histograms per source).
         overwrite: replace an existing output.
 
     Returns:
@@ -277,6 +280,10 @@ def main(
         "bad_files": bad_files,
     }
     (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+    if recording:
+        from .recording import record_dataset
+
+        record_dataset(tmp / "aggregate.rrd", tmp)
     if out_dir.exists():
         shutil.rmtree(out_dir)
     tmp.rename(out_dir)

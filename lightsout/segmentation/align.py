@@ -513,6 +513,7 @@ def main(
         ),
     }
     (tmp / "homography.json").write_text(json.dumps(hom, indent=2))
+    write_correspondences(tmp / "correspondences.csv", uv_r, uv_t)  # the pairs H was fitted to
     summary = {
         "conf": conf,
         "flight": str(flight_dir),

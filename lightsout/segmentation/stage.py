@@ -28,6 +28,7 @@ from ..config import jsonable
 from ..flight import has_truth_layer
 from ..recording import record_training
 from . import align, evaluate, train
+from .recording import record_alignment
 
 logger = logging.getLogger(__name__)
 
@@ -242,8 +243,9 @@ def align_flights(
     all), or a mapping from site name (the folder above ``flights/``) or flight folder to its CSV.
     A flight given none takes its site's ``correspondences.csv`` (a real site has one, from
     ingest), or else automatic pairs from its true depth, which only the twin has.
-    Every flight is checked before any is aligned. Writes ``OUT/<flight label>/`` per flight and
-    ``OUT/manifest.csv`` over all of them.
+    Every flight is checked before any is aligned. Writes ``OUT/<flight label>/`` per flight,
+    ``OUT/manifest.csv`` over all of them and the recording ``OUT/align.rrd``
+    (``lightsout.segmentation.recording.record_alignment``).
     """
     per_flight = {f: correspondences_for(f, correspondences) for f in flights}
     out = Path(out_dir)
@@ -268,6 +270,8 @@ def align_flights(
             k: fit[k] for k in ("n_points", "n_inliers", "rmse_px", "median_px", "correspondences")
         }
     pd.concat(parts).to_csv(tmp / "manifest.csv", index=False)
+    labels = {_flight_label(Path(f)): Path(f) for f in flights}
+    record_alignment(tmp / "align.rrd", {k: tmp / k for k in labels}, labels)
     (tmp / "summary.json").write_text(
         json.dumps({"flights": flights, "homography_fit": summaries}, indent=1) + "\n"
     )

@@ -133,3 +133,32 @@ def test_student_day_night_and_confusion(site, stages, tmp_path):
         read_flight(night).cameras["thermal"].height,
         read_flight(night).cameras["thermal"].width,
     )
+
+
+def test_saved_pairs_reproduce_the_fit_and_the_recordings_hold_them(site, stages, tmp_path):
+    """``correspondences.csv`` is what H was fitted to: its residuals are the fit's own figures."""
+    from lightsout.recording import read_entities
+    from lightsout.segmentation.recording import record_alignment, record_dataset
+
+    d = stages["aligned"]
+    hom = json.loads((d / "homography.json").read_text())
+    uv_r, uv_t = align.read_correspondences(d / "correspondences.csv")
+    assert (
+        len(uv_r) == hom["n_points"] == hom["n_inliers"]
+    )  # the twin's automatic pairs: no outlier
+    err = np.linalg.norm(align.transfer(np.array(hom["H_T_from_R"]), uv_r) - uv_t, axis=1)
+    assert np.median(err) == pytest.approx(hom["median_px"], abs=5e-3)  # the CSV keeps 3 decimals
+    rrd = record_alignment(
+        tmp_path / "align.rrd", {"city": d}, {"city": site / "flights/day_pairs"}
+    )
+    ents = read_entities(rrd)
+    for e in (
+        "thermal/points",
+        "thermal/transferred",
+        "rgb/points",
+        "crop/pseudo_label",
+        "crop/truth",
+    ):
+        assert f"/align/city/{e}" in ents, sorted(ents)
+    ents = read_entities(record_dataset(tmp_path / "agg.rrd", stages["agg"]))
+    assert {"/tiles/twin/image", "/tiles/twin/labels", "/classes/twin"} <= set(ents)
