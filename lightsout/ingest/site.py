@@ -25,8 +25,8 @@ Config (one real site, params.yaml ``ingest.sites.<name>``; ``default_conf``):
 - ``deny_gnss``: overrides of ``lightsout.ingest.deny_gnss.default_conf`` for the night flight.
 
 What a real site lacks, later stages report rather than invent: the twin source of ``aggregate``
-and the teacher's and student's scores skip flights without true labels, ``align`` needs clicked
-correspondences (``align.correspondences``), and the map is not scored against a true surface.
+and the teacher's and student's scores skip flights without true labels, ``align`` takes the
+site's clicked ``correspondences.csv``, and the map is not scored against a true surface.
 The night flight's truth is the aircraft's own GNSS/RTK (``truth_source: aircraft_gnss``).
 """
 

@@ -5,7 +5,7 @@ context, ``SegmentationImage`` for class ids):
 
 - ``aggregate.rrd``: ``tiles/<source>/image`` and ``tiles/<source>/labels`` on the ``tile``
   timeline (a few tiles per source), and ``classes/<source>`` (``BarChart`` of labelled pixels per
-  class id, in the order of ``lightsout.taxonomy``).
+  class id, in the order of ``lightsout.taxonomy``, from ``summary.json``).
 - ``align.rrd``, per pairs flight ``<label>``: ``align/<label>/rgb/image`` and
   ``align/<label>/thermal/image`` (one shot, static), the correspondences the homography was fitted
   to as ``.../rgb/points`` and ``.../thermal/points``, and ``.../thermal/transferred`` (the RGB
@@ -41,18 +41,17 @@ def record_dataset(path: str | Path, data_dir: str | Path, per_source: int = 4) 
     """A few tiles of every source of an aggregated set, and each source's class histogram."""
     data = Path(data_dir)
     man = pd.read_csv(data / "manifest.csv", dtype={"tile_id": str})
+    sources = json.loads((data / "summary.json").read_text())["sources"]
     rec = open_recording("lightsout_aggregate", path)
     for source, rows in man.groupby("source", sort=True):
-        counts = np.zeros(tx.NUM_CLASSES, np.int64)
         pick = np.linspace(0, len(rows) - 1, min(per_source, len(rows))).round().astype(int)
         for j, row in enumerate(rows.iloc[pick].itertuples()):
             rec.set_time("tile", sequence=j)
             rec.log(f"tiles/{source}/image", rr.Image(_read(data / row.image)))
             rec.log(f"tiles/{source}/labels", rr.SegmentationImage(_read(data / row.label)))
-        for row in rows.itertuples():
-            lab = _read(data / row.label)
-            counts += np.bincount(lab[lab != tx.IGNORE].ravel(), minlength=tx.NUM_CLASSES)
-        rec.log(f"classes/{source}", rr.BarChart(counts), static=True)
+        # aggregate counted the labelled pixels as it tiled (summary.json)
+        pixels = sources[source]["class_pixels"]
+        rec.log(f"classes/{source}", rr.BarChart([pixels[n] for n in tx.CLASS_NAMES]), static=True)
     rec.flush()
     rec.disconnect()
     return Path(path)

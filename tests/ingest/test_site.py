@@ -32,12 +32,8 @@ from lightsout.segmentation.stage import correspondences_for
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory):
-    from lightsout.twin import generate_site
-
-    return generate_site(
-        tmp_path_factory.mktemp("site") / "city", preset="city", scale="tiny", seed=0
-    )
+def twin(tiny_site):
+    return tiny_site  # the session's tiny city site (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")

@@ -31,12 +31,8 @@ GROUND = [IMPERVIOUS, PERVIOUS, LOW_VEGETATION, WATER]
 
 
 @pytest.fixture(scope="session")
-def twin_site(tmp_path_factory):
-    from lightsout.twin import generate_site
-
-    return generate_site(
-        tmp_path_factory.mktemp("twin") / "city", preset="city", scale="tiny", seed=0
-    )
+def twin_site(tiny_site):
+    return tiny_site  # the session's tiny city site (tests/conftest.py)
 
 
 @pytest.fixture(scope="session")
