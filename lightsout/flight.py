@@ -127,6 +127,29 @@ class Flight:
         return R, C
 
 
+def set_mounting(root: str | Path, camera: str, mounting: Mounting, note: str) -> None:
+    """Replace one camera's mounting in a flight folder, and say where it came from.
+
+    Rewrites ``cameras.yaml`` (the camera's ``mounting``) and ``flight.yaml`` (``mounting_note``),
+    each atomically; the frames and images are untouched.
+
+    Raises:
+        FlightFormatError: not a flight folder, or no such camera.
+    """
+    root = Path(root)
+    cams_path, meta_path = root / "cameras.yaml", root / "flight.yaml"
+    if not cams_path.exists() or not meta_path.exists():
+        raise FlightFormatError(f"{root} is not a flight folder (cameras.yaml, flight.yaml)")
+    cams = yaml.safe_load(cams_path.read_text()) or {}
+    if camera not in cams:
+        raise FlightFormatError(f"{cams_path}: no camera {camera!r} (cameras: {sorted(cams)})")
+    cams[camera]["mounting"] = mounting.to_dict()
+    meta = yaml.safe_load(meta_path.read_text()) or {}
+    meta["mounting_note"] = note
+    _atomic_text(cams_path, yaml.safe_dump(cams, sort_keys=True))
+    _atomic_text(meta_path, yaml.safe_dump(meta, sort_keys=False))
+
+
 def has_truth_layer(flight_dir: str | Path, layer: str, camera: str) -> bool:
     """Whether a flight folder holds a truth layer (``labels`` or ``depth``) for a camera.
 

@@ -6,14 +6,17 @@ twin's own drift fraction), and run through the pipeline's reconstruct, fuse, lo
 calls with the run's own teacher, student and stage parameters. Printed beside the twin path's
 figures from the same run, on the same night frames::
 
-    python tools/real_path_rehearsal.py --run RUN --site city --out W [--no-boresight]
+    python tools/real_path_rehearsal.py --run RUN --site city --out W [--boresight HOW]
 
 ``RUN`` is a repository clone where ``dvc repro`` has run (its ``params.yaml`` and ``data/``).
 The real path's night flight is given the twin's own onboard prior and barometric height in place
 of deny-gnss's prior and the GNSS height, so both paths localise from the same onboard data and
 differ only in what the real path loses: JPEG compression, metadata rounding, a map rebuilt from
-the exported photos, and with ``--no-boresight`` the RGB-thermal boresight (DJI metadata has none;
-the export's calibration.yaml carries it otherwise, as a calibrated user's would).
+the exported photos, and the RGB-thermal boresight, which DJI metadata does not carry.
+``--boresight`` says where the real path's comes from: ``calibrated`` (the export's
+calibration.yaml carries the twin's mountings, as a calibrated user's would), ``clicks`` (no
+mountings exported: ingest fits it to the 40 exported clicks, ``lightsout.ingest.boresight``), or
+``identity`` (no mountings, nothing fitted).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import yaml
 
@@ -58,8 +62,8 @@ def main() -> None:
     p.add_argument("--run", type=Path, required=True, help="a clone where dvc repro has run")
     p.add_argument("--site", default="city")
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--no-boresight", action="store_true",
-                   help="export without the cameras' mountings (an uncalibrated boresight)")  # fmt: skip
+    p.add_argument("--boresight", choices=("calibrated", "clicks", "identity"), default="calibrated",
+                   help="the real path's boresight: calibration file, fitted to the clicks, none")  # fmt: skip
     a = p.parse_args()
     setup_logging()
     params = yaml.safe_load((a.run / "params.yaml").read_text())
@@ -67,12 +71,25 @@ def main() -> None:
     twin_site = d / "sites" / a.site
     night_meta = read_flight(twin_site / "flights" / "night").meta
     t0 = time.perf_counter()
-    dji = export_site(twin_site, a.out / "dji", overwrite=True, boresight=not a.no_boresight)
+    calibrated = a.boresight == "calibrated"
+    dji = export_site(twin_site, a.out / "dji", overwrite=True, boresight=calibrated)
     real = a.out / "sites" / f"{a.site}_real"
     drift = float(night_meta["vio_drift_fraction"])
     ingest_site(
-        {**ingest_site_conf(dji), "deny_gnss": {"drift_per_m": drift}},
+        {
+            **ingest_site_conf(dji),
+            "deny_gnss": {"drift_per_m": drift},
+            "boresight": "off" if a.boresight == "identity" else "auto",
+        },
         real,
+    )
+    R_twin = read_flight(twin_site / "flights" / "night").mountings["thermal"].R_gimbal_from_cam
+    R_real = read_flight(real / "flights" / "night").mountings["thermal"].R_gimbal_from_cam
+    c = (np.trace(R_real.T @ R_twin) - 1) / 2
+    axis = R_real[:, 2] @ R_twin[:, 2]
+    print(
+        f"boresight ({a.boresight}): {np.degrees(np.arccos(np.clip(c, -1, 1))):.3f} deg from the "
+        f"twin's, optical axis {np.degrees(np.arccos(np.clip(axis, -1, 1))):.3f} deg"
     )
     _same_prior(twin_site / "flights" / "night", real / "flights" / "night")
     print(f"export + ingest: {time.perf_counter() - t0:.0f} s")

@@ -260,7 +260,7 @@ def _plain_floats(cam: Camera) -> Camera:
     )  # fmt: skip
 
 
-def _load_calibration(path: str | None) -> tuple[dict[str, Camera], dict[str, Mounting]]:
+def load_calibration(path: str | None) -> tuple[dict[str, Camera], dict[str, Mounting]]:
     """Intrinsics per camera id, and the mountings (boresight) the file gives (``mounting`` key)."""
     if path is None:
         return {}, {}
@@ -353,7 +353,7 @@ def main(
         )
     if conf["thermal_display"] not in ("gray_png", "copy"):
         raise IngestError("conf 'ingest.thermal_display' must be 'gray_png' or 'copy'")
-    calib, calib_mountings = _load_calibration(conf["calibration"])
+    calib, calib_mountings = load_calibration(conf["calibration"])
     report = IngestReport()
 
     files = _list_images(src)

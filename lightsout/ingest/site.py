@@ -23,6 +23,14 @@ Config (one real site, params.yaml ``ingest.sites.<name>``; ``default_conf``):
 - ``ingest``: overrides of ``lightsout.ingest.ingest_flight.default_conf`` for the three flights
   (``geoid_undulation_m``, ``calibration``, ...); ``kind`` and ``origin`` are set here.
 - ``deny_gnss``: overrides of ``lightsout.ingest.deny_gnss.default_conf`` for the night flight.
+- ``boresight``: where the thermal camera's mounting on the gimbal (its boresight against the
+  RGB camera) comes from. ``auto``: the calibration file's (``ingest.calibration``, a camera's
+  ``mounting``) where it has one, else fitted to the clicked pairs
+  (``lightsout.ingest.boresight``); ``clicks``: fitted to the clicks even where the file has
+  one (its translation is kept, and the two rotations' difference reported); ``off``: the
+  file's or the identity, never fitted. The fitted mounting goes into the pairs and night
+  flights' ``cameras.yaml``, and the fit (rotation, residuals, inliers) into ``site.yaml``.
+- ``boresight_fit``: overrides of ``lightsout.ingest.boresight.default_conf``.
 
 What a real site lacks, later stages report rather than invent: the twin source of ``aggregate``
 and the teacher's and student's scores skip flights without true labels, ``align`` takes the
@@ -37,11 +45,14 @@ import logging
 import shutil
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from ..config import merge_conf
+from ..flight import Mounting, read_flight, set_mounting
 from . import deny_gnss
-from .ingest_flight import IngestError
+from .boresight import BoresightError, fit_boresight
+from .ingest_flight import IngestError, load_calibration
 from .ingest_flight import main as ingest_flight
 
 logger = logging.getLogger(__name__)
@@ -54,7 +65,15 @@ default_conf: dict = {
     "origin": None,
     "ingest": {},
     "deny_gnss": {},
+    "boresight": "auto",
+    "boresight_fit": {},
 }
+
+BORESIGHT_SOURCES = ("auto", "clicks", "off")
+RGB_CAMERA, THERMAL_CAMERA = (
+    "rgb",
+    "thermal",
+)  # ingest's camera ids (lightsout.ingest.ingest_flight)
 
 #: source key -> (flight folder under OUT/flights, ingest kind)
 FLIGHTS = {"mapping": ("day_mapping", "mapping"), "pairs": ("day_pairs", "pairs"),
@@ -68,7 +87,9 @@ def ingest_site(conf: dict, out_dir: str | Path, recording: bool = True) -> Path
         IngestError: a source folder or the correspondences not given or unusable, an origin
             that is not [lat, lon, h], or a flight ingest refuses (its message names the file).
         DenyGnssError: the night flight cannot become a GNSS-denied test (e.g. shots without
-            GNSS). On any error the site's earlier output, if any, is left as it was.
+            GNSS). IngestError also for clicks that give no boresight (``boresight`` auto or
+            clicks; the message says why). On any error the site's earlier output, if any, is
+            left as it was.
     """
     conf = merge_conf(default_conf, conf, "ingest.sites.<site>")
     missing = [k for k in (*FLIGHTS, "correspondences") if not conf[k]]
@@ -83,13 +104,17 @@ def ingest_site(conf: dict, out_dir: str | Path, recording: bool = True) -> Path
     from ..segmentation.align import read_correspondences  # imports torch: only here
 
     try:
-        uv_rgb, _ = read_correspondences(conf["correspondences"])
+        uv_rgb, uv_thermal = read_correspondences(conf["correspondences"])
     except (OSError, ValueError) as e:
         raise IngestError(f"correspondences {conf['correspondences']}: {e}") from e
     if len(uv_rgb) < 4:
         raise IngestError(
             f"correspondences {conf['correspondences']}: {len(uv_rgb)} pairs, a homography needs "
             "at least 4 (the paper clicked 120; 20-40 well spread is enough)"
+        )
+    if conf["boresight"] not in BORESIGHT_SOURCES:
+        raise IngestError(
+            f"boresight must be one of {BORESIGHT_SOURCES}, got {conf['boresight']!r}"
         )
     origin = conf["origin"]
     if origin is not None and (len(origin) != 3 or not all(map(_is_number, origin))):
@@ -100,13 +125,14 @@ def ingest_site(conf: dict, out_dir: str | Path, recording: bool = True) -> Path
         shutil.rmtree(tmp)
     (tmp / "flights").mkdir(parents=True)
     try:
-        origin, kept = _ingest_flights(conf, tmp, origin)
+        origin, kept, boresight = _ingest_flights(conf, tmp, origin, (uv_rgb, uv_thermal))
         shutil.copyfile(conf["correspondences"], tmp / "correspondences.csv")
         meta = {
             "source": "real",
             "origin": {"lat0": origin[0], "lon0": origin[1], "h0": origin[2]},
             "flights": kept,
             "night_truth": "aircraft GNSS/RTK (deny-gnss)",
+            "boresight": boresight,
             "conf": conf,
         }
         (tmp / "site.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
@@ -122,8 +148,10 @@ def ingest_site(conf: dict, out_dir: str | Path, recording: bool = True) -> Path
     return out
 
 
-def _ingest_flights(conf: dict, tmp: Path, origin: list | None) -> tuple[list, dict]:
-    """The three flights into ``tmp/flights``; returns the site origin and what each kept."""
+def _ingest_flights(
+    conf: dict, tmp: Path, origin: list | None, clicks: tuple[np.ndarray, np.ndarray]
+) -> tuple[list, dict, dict]:
+    """The three flights into ``tmp/flights``; returns the origin, what each kept, the boresight."""
     kept = {}
     for key, (name, kind) in FLIGHTS.items():
         dest = tmp / "flights" / (name if key != "night" else "night_gnss")
@@ -139,9 +167,52 @@ def _ingest_flights(conf: dict, tmp: Path, origin: list | None) -> tuple[list, d
             "rejected": summary.get("n_rejected"),
             "warnings": summary.get("warnings_by_reason"),
         }
+    boresight = _boresight(conf, tmp / "flights", clicks)
     deny_gnss.main(conf["deny_gnss"], tmp / "flights" / "night_gnss", tmp / "flights" / "night")
     shutil.rmtree(tmp / "flights" / "night_gnss")  # its images live on as hard links or copies
-    return origin, kept
+    return origin, kept, boresight
+
+
+def _boresight(conf: dict, flights: Path, clicks: tuple[np.ndarray, np.ndarray]) -> dict:
+    """The thermal mounting per ``conf["boresight"]``; fitted ones go into the thermal flights."""
+    _, file_mountings = load_calibration(conf["ingest"].get("calibration"))
+    in_file = THERMAL_CAMERA in file_mountings
+    if conf["boresight"] == "off" or (conf["boresight"] == "auto" and in_file):
+        return {"source": "calibration file" if in_file else "identity: not calibrated, not fitted"}
+    pairs = read_flight(flights / "day_pairs")
+    missing = [c for c in (RGB_CAMERA, THERMAL_CAMERA) if c not in pairs.cameras]
+    if missing:
+        raise IngestError(
+            f"{pairs.root}: no camera {missing} to fit the boresight to (cameras: "
+            f"{sorted(pairs.cameras)}); set ingest.sites.<site>.boresight: off"
+        )
+    try:
+        fit = fit_boresight(
+            *clicks, pairs.cameras[RGB_CAMERA], pairs.cameras[THERMAL_CAMERA],
+            conf["boresight_fit"],
+        )  # fmt: skip
+    except BoresightError as e:
+        raise IngestError(
+            f"correspondences {conf['correspondences']}: no boresight: {e} (or set "
+            "ingest.sites.<site>.boresight: off to ingest with the identity)"
+        ) from e
+    old = pairs.mountings[THERMAL_CAMERA]
+    R = pairs.mountings[RGB_CAMERA].R_gimbal_from_cam @ fit.R_rgb_from_thermal
+    note = (
+        f"mounting of {THERMAL_CAMERA} fitted to {fit.n_inliers} of {fit.n_pairs} clicked pairs "
+        f"(boresight {fit.angle_deg:.3f} deg, median residual {fit.residual_median_px:.2f} px; "
+        "lightsout.ingest.boresight); the others "
+        + ("from the calibration file" if file_mountings else "identity")
+    )
+    for name in ("day_pairs", "night_gnss"):
+        set_mounting(flights / name, THERMAL_CAMERA, Mounting(R, old.t_gimbal_from_cam), note)
+    out = {"source": "clicks", **fit.summary()}
+    if in_file:
+        d = old.R_gimbal_from_cam.T @ R
+        out["vs_calibration_file_deg"] = round(
+            float(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1.0, 1.0)))), 6
+        )
+    return out
 
 
 def record_real_site(site_dir: Path, path: Path, frames_per_flight: int = 4) -> Path:
