@@ -28,6 +28,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "lightsout.ingest.cli",
         "convert a DJI flight folder (or geotagged photos) into the flight format",
     ),
+    "boresight": (
+        "lightsout.ingest.boresight",
+        "fit the RGB-thermal boresight to clicked pairs; write a calibration file with it",
+    ),
     "deny-gnss": (
         "lightsout.ingest.deny_gnss",
         "make a GNSS-denied test flight: GNSS to truth/, a drifting VIO-like prior in frames.csv",

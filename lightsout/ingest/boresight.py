@@ -34,17 +34,26 @@ cannot explain (too few inliers, or a median residual over ``max_median_px``: wr
 in the calibration file, or clicks of different shots mixed up), and a rotation larger than
 ``max_angle_deg`` (no payload is mounted that crookedly: the camera ids or the intrinsics are
 wrong).
+
+Command line: ``lightsout boresight PAIRS_FLIGHT CLICKS.csv [--out calibration.yaml]`` prints the
+fit, and writes a calibration file with the fitted mounting for ``lightsout ingest --calibration``
+(flights ingested one by one, or a site with ``boresight: auto``).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import logging
 from dataclasses import dataclass
 from itertools import combinations
+from pathlib import Path
 
 import numpy as np
+import yaml
 
 from ..config import merge_conf
+from ..flight import Flight, Mounting
 from ..geometry.camera import Camera
 
 logger = logging.getLogger(__name__)
@@ -218,3 +227,56 @@ def _rotvec_deg(R: np.ndarray) -> np.ndarray:
     if th < 1e-12:
         return np.degrees(w / 2.0)
     return np.degrees(w * th / (2.0 * np.sin(th)))
+
+
+def calibration_with_boresight(flight: Flight, fit: BoresightFit, thermal: str = "thermal") -> dict:
+    """A calibration file's content (``ingest --calibration``): the flight's cameras, their
+    mountings, the thermal one replaced by the fit (translation kept)."""
+    rgb = "rgb"
+    out = {}
+    for cid, cam in flight.cameras.items():
+        entry = cam.to_dict()
+        m = flight.mountings.get(cid, Mounting())
+        if cid == thermal:
+            R = flight.mountings.get(rgb, Mounting()).R_gimbal_from_cam @ fit.R_rgb_from_thermal
+            m = Mounting(R, m.t_gimbal_from_cam)
+        entry["mounting"] = m.to_dict()
+        out[cid] = entry
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("flight", type=Path, help="a pairs flight (lightsout ingest --kind pairs)")
+    p.add_argument("clicks", type=Path, help="clicked RGB-thermal pairs CSV (u_rgb, v_rgb, ...)")
+    p.add_argument("--out", type=Path,
+                   help="write a calibration YAML (intrinsics + mountings) for ingest --calibration")  # fmt: skip
+    p.add_argument("--rgb-camera", default="rgb")
+    p.add_argument("--thermal-camera", default="thermal")
+    p.add_argument("--conf", type=json.loads, default={},
+                   help=f"JSON overrides of the fit's settings {json.dumps(default_conf)}")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the fit (YAML); with ``--out``, write the calibration file."""
+    from ..flight import read_flight
+    from ..segmentation.align import read_correspondences
+
+    flight = read_flight(args.flight)
+    for c in (args.rgb_camera, args.thermal_camera):
+        if c not in flight.cameras:
+            raise SystemExit(f"{args.flight}: no camera {c!r} (cameras: {sorted(flight.cameras)})")
+    uv_r, uv_t = read_correspondences(args.clicks)
+    try:
+        fit = fit_boresight(
+            uv_r, uv_t, flight.cameras[args.rgb_camera], flight.cameras[args.thermal_camera],
+            args.conf,
+        )  # fmt: skip
+    except BoresightError as e:
+        raise SystemExit(f"{args.clicks}: no boresight: {e}") from e
+    print(yaml.safe_dump({"boresight": fit.summary()}, sort_keys=False))
+    if args.out:
+        cal = calibration_with_boresight(flight, fit, args.thermal_camera)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(yaml.safe_dump(cal, sort_keys=True))
+        print(f"# wrote {args.out}: pass it to ingest as --calibration (ingest.calibration)")
+    return 0

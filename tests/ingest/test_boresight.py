@@ -181,3 +181,29 @@ def test_a_calibrated_site_keeps_its_file_and_can_be_checked_against_the_clicks(
     with pytest.raises(IngestError, match="no boresight: .*crookedly.*boresight: off"):
         ingest_site(tight, tmp_path / "tight", recording=False)
     assert not (tmp_path / "tight").exists() and not (tmp_path / "tight.partial").exists()
+
+
+def test_the_command_writes_a_calibration_that_ingest_takes(uncalibrated, tmp_path, capsys):
+    from lightsout.cli import main
+    from lightsout.ingest import ingest
+
+    pairs_dir = ingest(
+        {**ingest_site_conf(uncalibrated)["ingest"], "kind": "pairs"},
+        uncalibrated / "pairs",
+        tmp_path / "pairs",
+    )
+    cal = tmp_path / "cal.yaml"
+    clicks = uncalibrated / "correspondences.csv"
+    assert main(["boresight", str(pairs_dir), str(clicks), "--out", str(cal)]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)["boresight"]
+    assert printed["n_pairs"] == 40 and 0.2 < printed["angle_deg"] < 0.6  # the twin's: 0.37
+    night = ingest(
+        {**ingest_site_conf(uncalibrated)["ingest"], "kind": "night", "calibration": str(cal)},
+        uncalibrated / "night",
+        tmp_path / "night",
+    )
+    R = read_flight(night).mountings["thermal"].R_gimbal_from_cam
+    np.testing.assert_allclose(R, printed["R_rgb_from_thermal"], atol=1e-9)
+    assert "from the calibration file" in read_flight(night).meta["mounting_note"]
+    with pytest.raises(SystemExit, match="no camera 'zoom'"):
+        main(["boresight", str(pairs_dir), str(clicks), "--thermal-camera", "zoom"])
