@@ -11,11 +11,19 @@ def generate_site(
     scale: str = "tiny",
     seed: int = 0,
     overwrite: bool = False,
+    threads: int | None = None,
     **conf,
 ):
-    """Generate a site into ``out_dir`` (see ``lightsout.twin.generate`` for the config keys)."""
+    """Generate a site into ``out_dir`` (see ``lightsout.twin.generate`` for the config keys).
+
+    ``threads``: frames rendered at once (default: the CPUs available, up to 4); the files are
+    the same for any value.
+    """
     return _main(
-        {"preset": preset, "scale": scale, "seed": seed, **conf}, out_dir, overwrite=overwrite
+        {"preset": preset, "scale": scale, "seed": seed, **conf},
+        out_dir,
+        overwrite=overwrite,
+        threads=threads,
     )
 
 

@@ -20,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--set", default="{}", help='JSON overrides, e.g. \'{"thermal": {"netd_K": 0.08}}\''
     )
     p.add_argument("--no-recording", action="store_true", help="skip twin.rrd")
+    p.add_argument("--threads", type=int, default=0,
+                   help="frames rendered at once (0 = the CPUs available, up to 4); same files")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,5 +30,5 @@ def run(args: argparse.Namespace) -> int:
     conf = {"preset": args.preset, "scale": args.scale, "seed": args.seed, **json.loads(args.set)}
     if args.no_recording:
         conf["recording"] = False
-    main(conf, args.out, overwrite=args.overwrite)
+    main(conf, args.out, overwrite=args.overwrite, threads=args.threads)
     return 0

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -40,7 +42,7 @@ from ..geometry.geodesy import LocalFrame
 from ..geometry.rotations import R_enu_from_cv_dji, small_rotation
 from . import flights as fl
 from .presets import SCALES, SITE_PRESETS
-from .render import RGB_DEFAULTS, THERMAL_DEFAULTS, render_rgb, render_thermal
+from .render import RGB_DEFAULTS, THERMAL_DEFAULTS, prepare_camera, render_rgb, render_thermal
 from .site import Site, generate_site
 from .world import World, sample_top_surface
 
@@ -102,8 +104,22 @@ def cameras_for(scale: dict) -> dict[str, Camera]:
     return {"rgb": rgb, "thermal": th}
 
 
-def main(conf: dict | None, out_dir: str | Path, overwrite: bool = False) -> Path:
-    """Generate a site into ``out_dir`` and return it."""
+def render_threads(threads: int | None) -> int:
+    """Frames rendered at once: ``threads``, or (None, 0) the CPUs this process may use, up to 4."""
+    if threads:
+        if int(threads) < 0:
+            raise ValueError(f"render threads must be >= 0, got {threads}")
+        return int(threads)
+    return max(1, min(4, len(os.sched_getaffinity(0))))
+
+
+def main(
+    conf: dict | None, out_dir: str | Path, overwrite: bool = False, threads: int | None = None
+) -> Path:
+    """Generate a site into ``out_dir`` and return it.
+
+    ``threads``: frames rendered at once (``render_threads``); the files do not depend on it.
+    """
     c = resolve_conf(conf)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not overwrite:
@@ -183,6 +199,7 @@ def main(conf: dict | None, out_dir: str | Path, overwrite: bool = False) -> Pat
             frame,
             c,
             rng,
+            render_threads(threads),
         )
         timings[f"{name}_s"] = round(time.perf_counter() - t1, 3)
     site_meta = {
@@ -229,6 +246,7 @@ def _fly(
     frame: LocalFrame,
     c: dict,
     rng: np.random.Generator,
+    threads: int = 1,
 ) -> None:
     n = len(plan["xy"])
     xy = plan["xy"]
@@ -274,9 +292,8 @@ def _fly(
                     {"source": "twin", "time_of_day_h": t_h, "vio_drift_fraction": drift, "agl_m": [float(plan["agl"].min()), float(plan["agl"].max())]})  # fmt: skip
     write_flight(flight)
     fpn_seed = c["seed"] + 77
-    for i in tqdm(
-        range(n), desc=f"twin {name}", leave=False, disable=not logger.isEnabledFor(logging.INFO)
-    ):
+
+    def render_frame(i: int) -> None:
         for cid in cam_ids:
             m = mountings[cid]
             R = R_gimbal[i] @ m.R_gimbal_from_cam
@@ -294,6 +311,21 @@ def _fly(
             _write_png(root / "images" / cid / f"{ids[i]}.png", img)
             _write_png(root / "truth" / "labels" / cid / f"{ids[i]}.png", f.labels)
             write_depth_png(root / "truth" / "depth" / cid / f"{ids[i]}.png", f.depth)
+
+    # Each frame is a pure function of its pose and seed, so frames render on `threads` threads
+    # with the same result as one by one: numpy's array loops and open3d's ray casts release the
+    # GIL. The first frame renders alone, so the ray-casting scene is built and the cameras' ray
+    # tables are cached before threads share them.
+    for cid in cam_ids:
+        prepare_camera(cams[cid])
+    bar = tqdm(total=n, desc=f"twin {name}", leave=False,
+               disable=not logger.isEnabledFor(logging.INFO))  # fmt: skip
+    render_frame(0)
+    bar.update()
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        for _ in pool.map(render_frame, range(1, n)):
+            bar.update()
+    bar.close()
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:

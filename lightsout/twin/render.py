@@ -24,6 +24,7 @@ bits (centi-kelvin counts).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -141,14 +142,22 @@ def _rays(
 
 
 _RAY_CACHE: dict[Camera, np.ndarray] = {}
+_RAY_LOCK = threading.Lock()
 
 
 def _pixel_rays_cached(camera: Camera) -> np.ndarray:
-    if camera not in _RAY_CACHE:
-        if len(_RAY_CACHE) > 8:
-            _RAY_CACHE.clear()
-        _RAY_CACHE[camera] = camera.pixel_rays()
-    return _RAY_CACHE[camera]
+    with _RAY_LOCK:  # frames may render on several threads (twin.generate)
+        rays = _RAY_CACHE.get(camera)
+        if rays is None:
+            if len(_RAY_CACHE) > 8:
+                _RAY_CACHE.clear()
+            rays = _RAY_CACHE[camera] = camera.pixel_rays()
+        return rays
+
+
+def prepare_camera(camera: Camera) -> None:
+    """Compute and cache a camera's pixel rays (before frames render on several threads)."""
+    _pixel_rays_cached(camera)
 
 
 def _texture(world: World, hit: dict, seed_salt: int) -> np.ndarray:

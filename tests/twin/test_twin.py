@@ -43,8 +43,8 @@ def _digest(root: Path) -> str:
 class TestGeneration:
     def test_same_seed_same_files_other_seed_differs(self, tmp_path):
         kw = {"preset": "vic", "scale": "tiny", "scale_overrides": MINI, "recording": False}
-        a = generate_site(tmp_path / "a", seed=3, **kw)
-        b = generate_site(tmp_path / "b", seed=3, **kw)
+        a = generate_site(tmp_path / "a", seed=3, threads=1, **kw)
+        b = generate_site(tmp_path / "b", seed=3, threads=3, **kw)  # frames on 3 threads
         c = generate_site(tmp_path / "c", seed=4, **kw)
         assert _digest(a) == _digest(b)
         assert _digest(a) != _digest(c)
