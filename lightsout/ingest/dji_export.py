@@ -24,7 +24,8 @@ capture time to the millisecond. The pose written is what the aircraft recorded
 GNSS position (the twin's truth) in place of the VIO prior it keeps in ``frames.csv``. What
 the real path loses, it loses here too: the thermal depth (pairs come from
 ``correspondences.csv`` instead), the labels, and with ``boresight=False`` the RGB-thermal
-boresight (DJI metadata has none; only a calibration gives it).
+boresight (DJI metadata has none: a calibration gives it, or ingest fits it to the clicks,
+``lightsout.ingest.boresight``).
 
 ``correspondences.csv`` stands in for clicking: well-spread pixel pairs on a few pairs shots,
 from the twin's true thermal depth (``lightsout.segmentation.align.correspondences_from_depth``),
@@ -155,7 +156,8 @@ def export_site(
     """Write ``site_dir`` (a twin site) as DJI folders under ``out_dir``; returns ``out_dir``.
 
     ``boresight``: write the cameras' mountings into ``calibration.yaml`` (a user who calibrated
-    the RGB-thermal boresight); False leaves them out, so ingest takes identity mountings.
+    the RGB-thermal boresight); False leaves them out, so a single flight's ingest takes identity
+    mountings and a site's ingest fits the boresight to the clicks (``boresight: auto``).
 
     Raises:
         FileExistsError: ``out_dir`` exists and ``overwrite`` is False.
