@@ -77,7 +77,11 @@ def _add_real_site(work: Path, raw: Path) -> None:
     _REAL_TWIN["root"] = Path(twin)
     params = yaml.safe_load((work / "params.yaml").read_text())
     params["sites"].append(REAL)
-    params["ingest"]["sites"][REAL] = ingest_site_conf(export_site(twin, raw / "dji"))
+    # no mountings in its calibration file, as most users' DJI flights: ingest fits the boresight
+    # to the clicked pairs
+    params["ingest"]["sites"][REAL] = ingest_site_conf(
+        export_site(twin, raw / "dji", boresight=False)
+    )
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
 
@@ -122,7 +126,14 @@ def test_real_site_runs_through_every_stage(pipeline):
 
     d = pipeline / "data"
     site = d / "sites" / REAL
-    assert yaml.safe_load((site / "site.yaml").read_text())["source"] == "real"
+    meta = yaml.safe_load((site / "site.yaml").read_text())
+    assert meta["source"] == "real"
+    # its boresight, fitted to the clicks, against the twin's (0.37 deg; optical axis 0.36 deg)
+    assert meta["boresight"]["source"] == "clicks", meta["boresight"]
+    R = read_flight(site / "flights" / "night").mountings["thermal"].R_gimbal_from_cam
+    R_twin = read_flight(_REAL_TWIN["root"] / "flights" / "night").mountings["thermal"]
+    axis = np.degrees(np.arccos(np.clip(R[:, 2] @ R_twin.R_gimbal_from_cam[:, 2], -1, 1)))
+    assert axis < 0.12, axis
     assert not (site / "flights" / "night" / "truth" / "labels").exists()
     agg = json.loads((d / "seg" / "dataset" / "summary.json").read_text())["sources"]["twin"]
     assert any(REAL in k for k in agg["skipped_folders"]), agg
