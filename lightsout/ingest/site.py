@@ -70,10 +70,8 @@ default_conf: dict = {
 }
 
 BORESIGHT_SOURCES = ("auto", "clicks", "off")
-RGB_CAMERA, THERMAL_CAMERA = (
-    "rgb",
-    "thermal",
-)  # ingest's camera ids (lightsout.ingest.ingest_flight)
+#: the camera ids ingest gives the wide and thermal cameras (lightsout.ingest.ingest_flight)
+RGB_CAMERA, THERMAL_CAMERA = "rgb", "thermal"
 
 #: source key -> (flight folder under OUT/flights, ingest kind)
 FLIGHTS = {"mapping": ("day_mapping", "mapping"), "pairs": ("day_pairs", "pairs"),
