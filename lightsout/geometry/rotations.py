@@ -119,3 +119,16 @@ def small_rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
     k = w / th
     K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def rotation_vector_deg(R: np.ndarray) -> np.ndarray:
+    """Axis-angle vector (degrees) of a rotation matrix: the inverse of ``small_rotation``.
+
+    Its norm is the rotation's angle, e.g. between two mountings: ``rotation_vector_deg(A.T @ B)``.
+    """
+    R = np.asarray(R, float)
+    th = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-12:
+        return np.degrees(w / 2.0)
+    return np.degrees(w * th / (2.0 * np.sin(th)))

@@ -55,6 +55,7 @@ import yaml
 from ..config import merge_conf
 from ..flight import Flight, Mounting
 from ..geometry.camera import Camera
+from ..geometry.rotations import rotation_vector_deg
 
 logger = logging.getLogger(__name__)
 
@@ -195,7 +196,7 @@ def fit_boresight(
             f"only {k} of {n} pixel pairs agree on one rotation to {conf['inlier_px']} px: check "
             "the cameras' intrinsics (calibration file) and that each pair is one ground point"
         )
-    rotvec = _rotvec_deg(R)
+    rotvec = rotation_vector_deg(R)
     angle = float(np.linalg.norm(rotvec))
     med = float(np.median(e[best]))
     if med > conf["max_median_px"]:
@@ -219,29 +220,26 @@ def fit_boresight(
     return fit
 
 
-def _rotvec_deg(R: np.ndarray) -> np.ndarray:
-    """Axis-angle vector (degrees) of a rotation matrix (the inverse of ``small_rotation``)."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    th = float(np.arccos(c))
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-12:
-        return np.degrees(w / 2.0)
-    return np.degrees(w * th / (2.0 * np.sin(th)))
+def fitted_mounting(
+    mountings: dict[str, Mounting], fit: BoresightFit, rgb: str = "rgb", thermal: str = "thermal"
+) -> Mounting:
+    """The thermal camera's mounting from a fit: the RGB camera's mounting (the reference) composed
+    with the fitted rotation; the thermal mounting's translation is kept."""
+    R = mountings.get(rgb, Mounting()).R_gimbal_from_cam @ fit.R_rgb_from_thermal
+    return Mounting(R, mountings.get(thermal, Mounting()).t_gimbal_from_cam)
 
 
-def calibration_with_boresight(flight: Flight, fit: BoresightFit, thermal: str = "thermal") -> dict:
-    """A calibration file's content (``ingest --calibration``): the flight's cameras, their
-    mountings, the thermal one replaced by the fit (translation kept)."""
-    rgb = "rgb"
+def calibration_with_boresight(
+    flight: Flight, fit: BoresightFit, rgb: str = "rgb", thermal: str = "thermal"
+) -> dict:
+    """A calibration file's content (``ingest --calibration``): the flight's cameras and their
+    mountings, the thermal one from the fit (``fitted_mounting``)."""
     out = {}
     for cid, cam in flight.cameras.items():
-        entry = cam.to_dict()
         m = flight.mountings.get(cid, Mounting())
         if cid == thermal:
-            R = flight.mountings.get(rgb, Mounting()).R_gimbal_from_cam @ fit.R_rgb_from_thermal
-            m = Mounting(R, m.t_gimbal_from_cam)
-        entry["mounting"] = m.to_dict()
-        out[cid] = entry
+            m = fitted_mounting(flight.mountings, fit, rgb, thermal)
+        out[cid] = {**cam.to_dict(), "mounting": m.to_dict()}
     return out
 
 
@@ -275,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"{args.clicks}: no boresight: {e}") from e
     print(yaml.safe_dump({"boresight": fit.summary()}, sort_keys=False))
     if args.out:
-        cal = calibration_with_boresight(flight, fit, args.thermal_camera)
+        cal = calibration_with_boresight(flight, fit, args.rgb_camera, args.thermal_camera)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(yaml.safe_dump(cal, sort_keys=True))
         print(f"# wrote {args.out}: pass it to ingest as --calibration (ingest.calibration)")

@@ -49,9 +49,10 @@ import numpy as np
 import yaml
 
 from ..config import merge_conf
-from ..flight import Mounting, read_flight, set_mounting
+from ..flight import read_flight, set_mounting
+from ..geometry.rotations import rotation_vector_deg
 from . import deny_gnss
-from .boresight import BoresightError, fit_boresight
+from .boresight import BoresightError, fit_boresight, fitted_mounting
 from .ingest_flight import IngestError, load_calibration
 from .ingest_flight import main as ingest_flight
 
@@ -195,7 +196,7 @@ def _boresight(conf: dict, flights: Path, clicks: tuple[np.ndarray, np.ndarray])
             "ingest.sites.<site>.boresight: off to ingest with the identity)"
         ) from e
     old = pairs.mountings[THERMAL_CAMERA]
-    R = pairs.mountings[RGB_CAMERA].R_gimbal_from_cam @ fit.R_rgb_from_thermal
+    mounting = fitted_mounting(pairs.mountings, fit, RGB_CAMERA, THERMAL_CAMERA)
     note = (
         f"mounting of {THERMAL_CAMERA} fitted to {fit.n_inliers} of {fit.n_pairs} clicked pairs "
         f"(boresight {fit.angle_deg:.3f} deg, median residual {fit.residual_median_px:.2f} px; "
@@ -203,13 +204,11 @@ def _boresight(conf: dict, flights: Path, clicks: tuple[np.ndarray, np.ndarray])
         + ("from the calibration file" if file_mountings else "identity")
     )
     for name in ("day_pairs", "night_gnss"):
-        set_mounting(flights / name, THERMAL_CAMERA, Mounting(R, old.t_gimbal_from_cam), note)
+        set_mounting(flights / name, THERMAL_CAMERA, mounting, note)
     out = {"source": "clicks", **fit.summary()}
     if in_file:
-        d = old.R_gimbal_from_cam.T @ R
-        out["vs_calibration_file_deg"] = round(
-            float(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1.0, 1.0)))), 6
-        )
+        d = old.R_gimbal_from_cam.T @ mounting.R_gimbal_from_cam
+        out["vs_calibration_file_deg"] = round(float(np.linalg.norm(rotation_vector_deg(d))), 6)
     return out
 
 

@@ -42,7 +42,7 @@ from ..geometry.geodesy import LocalFrame
 from ..geometry.rotations import R_enu_from_cv_dji, small_rotation
 from . import flights as fl
 from .presets import SCALES, SITE_PRESETS
-from .render import RGB_DEFAULTS, THERMAL_DEFAULTS, prepare_camera, render_rgb, render_thermal
+from .render import RGB_DEFAULTS, THERMAL_DEFAULTS, render_rgb, render_thermal
 from .site import Site, generate_site
 from .world import World, sample_top_surface
 
@@ -315,9 +315,7 @@ def _fly(
     # Each frame is a pure function of its pose and seed, so frames render on `threads` threads
     # with the same result as one by one: numpy's array loops and open3d's ray casts release the
     # GIL. The first frame renders alone, so the ray-casting scene is built and the cameras' ray
-    # tables are cached before threads share them.
-    for cid in cam_ids:
-        prepare_camera(cams[cid])
+    # tables are cached (under a lock) before threads share them.
     bar = tqdm(total=n, desc=f"twin {name}", leave=False,
                disable=not logger.isEnabledFor(logging.INFO))  # fmt: skip
     render_frame(0)

@@ -155,11 +155,6 @@ def _pixel_rays_cached(camera: Camera) -> np.ndarray:
         return rays
 
 
-def prepare_camera(camera: Camera) -> None:
-    """Compute and cache a camera's pixel rays (before frames render on several threads)."""
-    _pixel_rays_cached(camera)
-
-
 def _texture(world: World, hit: dict, seed_salt: int) -> np.ndarray:
     """World-anchored fbm in [0, 1) at the hit points, at each material's feature size; walls use (x+y, z)."""
     p, n, mat = hit["point"], hit["normal"], hit["material"]
