@@ -9,7 +9,10 @@ Presets (``confs``), all DeepLabV3+ with 8 output classes:
 
 Config keys: ``encoder`` (one of ``nets.ENCODERS``: ``mit_b0`` ... ``mit_b5``, ``mobilenet_v2``,
 ``resnet18``), ``in_channels`` (3 = RGB teacher, 1 = thermal
-student), ``num_classes``, ``input_size`` (training crop side in pixels), ``encoder_weights_path``
+student), ``num_classes``, ``input_size`` (the training crop's side as the network sees it, in
+pixels), ``input_scale`` (0 < s <= 1: the network runs on images resampled by ``s`` and returns
+logits at their own size, so a training crop covers ``input_size / s`` pixels of a tile; 1 = native
+resolution), ``encoder_weights_path``
 (a local ``.pth``/``.safetensors`` state dict of ImageNet weights for the encoder, in the
 torchvision layout for MobileNetV2/ResNet-18 or the SegFormer layout for MiT; null = train from
 scratch). Nothing here can reach a network: there is no hub to ask.
@@ -37,6 +40,7 @@ default_conf = {
     "in_channels": 3,
     "num_classes": tx.NUM_CLASSES,
     "input_size": 512,
+    "input_scale": 1.0,
     "encoder_weights_path": None,
 }
 
@@ -67,14 +71,17 @@ def build_model(conf: dict, quiet: bool = False) -> torch.nn.Module:
 
     Raises:
         FileNotFoundError: ``encoder_weights_path`` given but missing.
-        ValueError: ``in_channels`` not 1 or 3, an unknown encoder, or weights that do not fit it.
+        ValueError: ``in_channels`` not 1 or 3, an unknown encoder, ``input_scale`` outside (0, 1],
+            or weights that do not fit it.
     """
     conf = merge_conf(default_conf, conf, "model")
     if conf["in_channels"] not in (1, 3):
         raise ValueError(
             f"model.in_channels must be 1 (thermal) or 3 (RGB), got {conf['in_channels']}"
         )
-    model = DeepLabV3Plus(conf["encoder"], conf["in_channels"], conf["num_classes"])
+    model = DeepLabV3Plus(
+        conf["encoder"], conf["in_channels"], conf["num_classes"], float(conf["input_scale"])
+    )
     path = conf["encoder_weights_path"]
     if path:
         _load_encoder_weights(model, Path(path), conf["in_channels"])

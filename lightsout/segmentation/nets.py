@@ -362,10 +362,20 @@ class DeepLabV3Plus(nn.Module):
     ``forward(x)``: (B, in_channels, H, W) normalised images -> (B, classes, H, W) logits. Any H
     and W work (each stage's output is resized to the next one's), but a side that is a multiple of
     ``reduction`` (the encoder's output stride: 16, or 32 for MiT) keeps every pixel aligned.
+
+    ``input_scale`` (0 < s <= 1): the network runs on the image resampled by ``s`` (bilinear,
+    antialiased), and its logits come back at ``H x W``. So a class map keeps the frame's size
+    while each pixel of the network sees ``1 / s`` pixels of ground: more context for the same
+    compute, at the cost of boundaries located to ``1 / s`` pixels. No weights depend on it.
     """
 
-    def __init__(self, encoder: str, in_channels: int, classes: int) -> None:
+    def __init__(
+        self, encoder: str, in_channels: int, classes: int, input_scale: float = 1.0
+    ) -> None:
         super().__init__()
+        if not 0.0 < input_scale <= 1.0:
+            raise ValueError(f"model.input_scale must be in (0, 1], got {input_scale}")
+        self.input_scale = float(input_scale)
         if encoder in MIT_VARIANTS:
             self.encoder: nn.Module = MiTEncoder(in_channels, encoder)
         elif encoder == "mobilenet_v2":
@@ -385,6 +395,9 @@ class DeepLabV3Plus(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[2:]
+        if self.input_scale != 1.0:
+            size = (max(16, round(h * self.input_scale)), max(16, round(w * self.input_scale)))
+            x = F.interpolate(x.float(), size=size, mode="bilinear", antialias=True)
         low, deep = self.encoder(x)
         deep = F.interpolate(
             self.aspp(deep), size=low.shape[2:], mode="bilinear", align_corners=False

@@ -125,11 +125,17 @@ def resolve_conf(preset: str | None, overrides: dict | None = None) -> dict:
     return merge_conf(conf, overrides, "train")
 
 
+def crop_side(model_conf: dict) -> int:
+    """A training crop's side in tile pixels: ``input_size / input_scale`` (the network resamples
+    it to ``input_size``)."""
+    return round(model_conf["input_size"] / model_conf.get("input_scale", 1.0))
+
+
 class TileDataset(torch.utils.data.Dataset):
     """Tiles of one split of an aggregated/aligned folder.
 
     Items: ``(image (C, S, S) uint8, labels (S, S) int64)``; training items are random crops of
-    side ``input_size`` with flips/rot90 (seeded by ``(seed, epoch, draw)``), val items the whole
+    side ``input_size`` (``crop_side`` of the model config) with flips/rot90 (seeded by ``(seed, epoch, draw)``), val items the whole
     tile, padded (ignore) to a multiple of 16.
     """
 
@@ -472,7 +478,7 @@ def _main(
         data_dir,
         "train",
         mc["in_channels"],
-        mc["input_size"],
+        crop_side(mc),
         conf["augment"],
         conf["seed"],
         label_column=conf["label_column"],
@@ -484,7 +490,7 @@ def _main(
         data_dir,
         "val",
         mc["in_channels"],
-        mc["input_size"],
+        crop_side(mc),
         False,
         conf["seed"],
         conf["max_val_tiles"],

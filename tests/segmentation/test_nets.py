@@ -94,6 +94,28 @@ class TestDeepLabV3Plus:
         dead = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()]
         assert dead == []
 
+    def test_input_scale_runs_on_the_antialiased_halving(self):
+        # at s = 1/2 the antialiased bilinear filter is a triangle stretched to 4 taps: output
+        # pixel i averages input pixels 2i-1 .. 2i+2 with weights 1/8, 3/8, 3/8, 1/8 (hand-worked,
+        # as PIL's bilinear reduction; checked away from the border, where the taps are cut)
+        torch.manual_seed(4)
+        model = nets.DeepLabV3Plus("mobilenet_v2", 3, 8, input_scale=0.5).eval()
+        seen = []
+        model.encoder.register_forward_pre_hook(lambda _, args: seen.append(args[0]))
+        x = torch.randn(1, 3, 128, 96)
+        with torch.no_grad():
+            out = model(x)
+        assert out.shape == (1, 8, 128, 96)
+        taps = torch.tensor([1.0, 3.0, 3.0, 1.0]) / 8
+        rows = sum(taps[k] * x[:, :, k + 1 : 125 + k : 2] for k in range(4))  # rows 1..62 of 64
+        ref = sum(taps[k] * rows[..., k + 1 : 93 + k : 2] for k in range(4))  # cols 1..46 of 48
+        torch.testing.assert_close(seen[0][:, :, 1:-1, 1:-1], ref)
+
+    @pytest.mark.parametrize("scale", [0.0, -0.5, 1.5])
+    def test_input_scale_outside_0_1_is_refused(self, scale):
+        with pytest.raises(ValueError, match="input_scale"):
+            nets.DeepLabV3Plus("mobilenet_v2", 3, 8, input_scale=scale)
+
     def test_unknown_encoder_is_refused_by_name(self):
         with pytest.raises(ValueError, match="unknown encoder 'vgg16'"):
             nets.DeepLabV3Plus("vgg16", 3, 8)

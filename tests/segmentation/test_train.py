@@ -94,6 +94,21 @@ class TestTrain:
         metrics = json.loads((trained.parent / "val_metrics.json").read_text())
         assert metrics["pixel_accuracy"] > 0.8
 
+    def test_input_scale_crops_more_of_the_tile_and_keeps_the_frame_size(self, data, tmp_path):
+        # at input_scale 1/2 a crop covers input_size / (1/2) tile pixels; the checkpoint carries
+        # the scale, so inference gives class maps at the frame's own size
+        _, fl, agg = data
+        conf = dict(TINY, model=dict(TINY["model"], input_scale=0.5), epochs=1, samples_per_epoch=8)
+        assert train.crop_side(conf["model"]) == 128
+        ds = train.TileDataset(agg, "train", 3, train.crop_side(conf["model"]), True)
+        assert ds[0][0].shape == (3, 128, 128)
+        best = train.main(conf, agg, tmp_path / "run")
+        model, ck = models.load_checkpoint(best)
+        assert ck["model"]["input_scale"] == 0.5 and model.input_scale == 0.5
+        out = infer.main({}, best, fl / "images/rgb", tmp_path / "seg")
+        lab = cv2.imread(str(out / "labels/000000.png"), cv2.IMREAD_UNCHANGED)
+        assert lab.shape == (96, 128)
+
     def test_resume_matches_straight_run(self, data, tmp_path):
         _, _, agg = data
         conf = dict(TINY, epochs=1, samples_per_epoch=4)
