@@ -17,8 +17,10 @@ aggregate:
   conf: {tile_size: 256}
   external: {}  # e.g. {flair: /data/FLAIR1, uavid: /data/uavid, vdd: /data/vdd, semantic_drone: /data/sdd}
 teacher:
-  preset: cpu  # mobilenet_v2 DeepLabV3+, cosine schedule from lr 3e-3 (about 8 min on 2 cores)
-  conf: {epochs: 12, samples_per_epoch: 1000, model: {input_size: 128}}
+  preset: cpu  # mobilenet_v2 DeepLabV3+, cosine schedule from lr 3e-3 (about 11 min on 2 cores)
+  # input_scale 0.5: the network sees each 256 px crop at half resolution (twice the context for
+  # the same compute) and labels frames at their own size (docs/segmentation.md, session 15)
+  conf: {epochs: 12, samples_per_epoch: 1000, model: {input_size: 128, input_scale: 0.5}}
 align:
   conf: {}
   correspondences: {}  # site -> pairs CSV, overriding data/sites/<site>/correspondences.csv
