@@ -458,6 +458,7 @@ def _main(
             total_variation(dist, reference) if (reference and dist) else None
         ),
         "training_input_size": tconf["model"].get("input_size"),
+        "training_input_scale": tconf["model"].get("input_scale", 1.0),
         "conf": conf,
     }
     (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))

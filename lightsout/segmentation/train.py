@@ -135,8 +135,9 @@ class TileDataset(torch.utils.data.Dataset):
     """Tiles of one split of an aggregated/aligned folder.
 
     Items: ``(image (C, S, S) uint8, labels (S, S) int64)``; training items are random crops of
-    side ``input_size`` (``crop_side`` of the model config) with flips/rot90 (seeded by ``(seed, epoch, draw)``), val items the whole
-    tile, padded (ignore) to a multiple of 16.
+    side ``input_size`` (the caller passes ``crop_side`` of the model config) with flips/rot90
+    (seeded by ``(seed, epoch, draw)``), val items the whole tile, padded (ignore) to a multiple
+    of 16.
     """
 
     def __init__(
