@@ -7,6 +7,7 @@ Examples::
 
     lightsout bench train --preset cpu               # mobilenet_v2, 256x256, CPU
     lightsout bench train --preset paper --batch 8   # MiT-B5, 512x512 (GPU)
+    lightsout bench train --preset cpu --size 128 --channels-last   # the channels_last layout
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--channels", type=int, default=3, choices=(1, 3), help="3 = teacher, 1 = student"
     )
     parser.add_argument("--precision", default="both", choices=("fp32", "mixed", "both"))
+    parser.add_argument(
+        "--channels-last", action="store_true", help="model and batch in channels_last layout"
+    )
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
 
@@ -44,6 +48,7 @@ def measure(
     channels: int,
     mixed: bool,
     device: str,
+    channels_last: bool = False,
 ) -> dict:
     """Time ``steps`` training steps; returns a dict with images_per_s and the settings."""
     import torch
@@ -57,10 +62,12 @@ def measure(
         ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
     )
     torch.manual_seed(0)
-    model = models.build_model(conf["model"]).to(dev).train()
+    layout = torch.channels_last if channels_last else torch.contiguous_format
+    model = models.build_model(conf["model"]).to(dev, memory_format=layout).train()
     opt = torch.optim.Adam(model.parameters(), lr=conf["lr"])
     g = torch.Generator().manual_seed(0)
-    x = torch.randint(0, 256, (batch, channels, side, side), dtype=torch.uint8, generator=g).to(dev)
+    x = torch.randint(0, 256, (batch, channels, side, side), dtype=torch.uint8, generator=g)
+    x = x.to(dev).contiguous(memory_format=layout)
     y = torch.randint(0, 8, (batch, side, side), generator=g).to(dev)
     w = torch.ones(8, device=dev)
     scaler = torch.amp.GradScaler("cuda", enabled=mixed and dev.type == "cuda")
@@ -96,6 +103,7 @@ def measure(
         "input": side,
         "batch": batch,
         "channels": channels,
+        "layout": "channels_last" if channels_last else "contiguous",
         "precision": ("fp16-amp" if dev.type == "cuda" else "bf16-autocast") if mixed else "fp32",
         "device": name,
         "steps": steps,
@@ -120,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
             args.channels,
             mixed,
             args.device,
+            args.channels_last,
         )
         print(json.dumps(r))  # a benchmark's figures are its output
     return 0

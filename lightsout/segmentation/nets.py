@@ -356,6 +356,13 @@ class ASPP(nn.Module):
         return self.project(torch.cat([b(x) for b in self.branches] + [pooled], 1))
 
 
+def check_input_scale(input_scale: float) -> float:
+    """``input_scale`` as a float; raises ValueError outside (0, 1]."""
+    if not 0.0 < input_scale <= 1.0:
+        raise ValueError(f"model.input_scale must be in (0, 1], got {input_scale}")
+    return float(input_scale)
+
+
 class DeepLabV3Plus(nn.Module):
     """DeepLabV3+ over one of ``ENCODERS``.
 
@@ -373,9 +380,7 @@ class DeepLabV3Plus(nn.Module):
         self, encoder: str, in_channels: int, classes: int, input_scale: float = 1.0
     ) -> None:
         super().__init__()
-        if not 0.0 < input_scale <= 1.0:
-            raise ValueError(f"model.input_scale must be in (0, 1], got {input_scale}")
-        self.input_scale = float(input_scale)
+        self.input_scale = check_input_scale(input_scale)
         if encoder in MIT_VARIANTS:
             self.encoder: nn.Module = MiTEncoder(in_channels, encoder)
         elif encoder == "mobilenet_v2":

@@ -63,6 +63,7 @@ from ..config import ConfigError, conf_digest, merge_conf
 from ..threads import torch_threads
 from . import metrics, models
 from .aggregate import read_manifest
+from .nets import check_input_scale
 
 logger = logging.getLogger(__name__)
 
@@ -127,8 +128,8 @@ def resolve_conf(preset: str | None, overrides: dict | None = None) -> dict:
 
 def crop_side(model_conf: dict) -> int:
     """A training crop's side in tile pixels: ``input_size / input_scale`` (the network resamples
-    it to ``input_size``)."""
-    return round(model_conf["input_size"] / model_conf.get("input_scale", 1.0))
+    it to ``input_size``). Raises ValueError for a scale outside (0, 1]."""
+    return round(model_conf["input_size"] / check_input_scale(model_conf.get("input_scale", 1.0)))
 
 
 class TileDataset(torch.utils.data.Dataset):
