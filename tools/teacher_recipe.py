@@ -5,9 +5,15 @@ KEY=VALUE`` overrides, through the stage's own call (``lightsout.segmentation.st
 .train_and_evaluate``): validation mIoU on the aggregated tiles, and mIoU on the held-out day-pair
 RGB frames of every site against the twin's true labels, pooled and per class (the pairs are
 taken from 30 to 175 m above ground, the mapping frames the teacher trains on from about 120 m).
-Prints the stage's own figures (``data/seg/teacher/metrics.json``) beside the new recipe's. Example (docs/segmentation.md)::
+Prints the stage's own figures (``data/seg/teacher/metrics.json``) beside the new recipe's.
+
+``--student`` does the same for the ``student`` stage: its section of ``params.yaml``, trained on
+the run's aligned day pairs (``data/seg/aligned``, the pipeline teacher's pseudo-labels) and scored
+as the stage scores it (``night`` and ``day`` against the twin's true labels). Examples
+(docs/segmentation.md)::
 
     python tools/teacher_recipe.py --data data --out /tmp/teacher_zoom --set zoom_range=[0.7,2.5]
+    python tools/teacher_recipe.py --student --data data --out /tmp/student_seed1 --set seed=1
 """
 
 from __future__ import annotations
@@ -36,27 +42,32 @@ def main() -> None:
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     ap.add_argument("--out", type=Path, required=True, help="scratch folder for the new teacher")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--student", action="store_true", help="the student stage's recipe instead")
     args = ap.parse_args()
     setup_logging()
     params = yaml.safe_load(args.params.read_text())
     sites = list(params["sites"])
-    conf = _deep_update(params["teacher"].get("conf", {}), overrides_from_args(args))
+    name = "student" if args.student else "teacher"
+    conf = _deep_update(params[name].get("conf", {}), overrides_from_args(args))
+    flight, data, camera = (
+        ("night", "aligned", "thermal") if args.student else ("day_pairs", "dataset", "rgb")
+    )
     result = stage.train_and_evaluate(
         conf,
-        args.data / "seg" / "dataset",
+        args.data / "seg" / data,
         args.out,
-        preset=params["teacher"].get("preset"),
-        student=False,
-        eval_flights=[args.data / "sites" / s / "flights" / "day_pairs" for s in sites],
-        eval_conf={"camera": "rgb"},
+        preset=params[name].get("preset"),
+        student=args.student,
+        eval_flights=[args.data / "sites" / s / "flights" / flight for s in sites],
+        eval_conf={"camera": camera},
     )
     print("conf", conf, "->", result["checkpoint"])
     runs = {"new": json.loads((args.out / "metrics.json").read_text())}
-    own = args.data / "seg" / "teacher" / "metrics.json"
+    own = args.data / "seg" / name / "metrics.json"
     if own.exists():
         runs["pipeline"] = json.loads(own.read_text())
     for name, m in runs.items():
-        for split in ("val", "heldout"):
+        for split in ("val", "heldout", "night", "day"):
             if split in m:
                 per = {c: round(100 * v["iou"], 1) for c, v in m[split]["per_class"].items()}
                 print(f"{name:9s} {split:8s} mIoU {100 * m[split]['mean']['iou']:.1f}%  {per}")
