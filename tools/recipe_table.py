@@ -23,13 +23,25 @@ from pathlib import Path
 SPLITS = ("val", "heldout", "night", "day")
 
 
-def read_run(folder: Path) -> dict[str, float]:
-    """mIoU (%) per split found in ``folder/metrics.json``; a missing file is an error."""
+def read_run(folder: Path, per_class: str | None = None) -> dict[str, float]:
+    """mIoU (%) per split in ``folder/metrics.json``, or one split's IoU (%) per class.
+
+    A missing file is an error; so is a ``per_class`` split the file lacks. Classes whose IoU is
+    undefined (absent from both truth and prediction) are left out.
+    """
     path = folder / "metrics.json"
     if not path.is_file():
         raise SystemExit(f"{path}: no metrics.json (did the recipe run finish?)")
     metrics = json.loads(path.read_text())
-    return {s: 100 * metrics[s]["mean"]["iou"] for s in SPLITS if s in metrics}
+    if per_class is None:
+        return {s: 100 * metrics[s]["mean"]["iou"] for s in SPLITS if s in metrics}
+    if per_class not in metrics:
+        raise SystemExit(f"{path}: no split {per_class!r} (it has {sorted(metrics)})")
+    return {
+        c: 100 * v["iou"]
+        for c, v in metrics[per_class]["per_class"].items()
+        if v["iou"] is not None
+    }
 
 
 def group_name(folder: Path) -> str:
@@ -40,9 +52,11 @@ def group_name(folder: Path) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("runs", type=Path, nargs="+", help="run folders with a metrics.json each")
+    ap.add_argument("--per-class", metavar="SPLIT", help="IoU per class on SPLIT (e.g. heldout)")
     args = ap.parse_args()
-    runs = {folder: read_run(folder) for folder in sorted(args.runs)}
-    splits = [s for s in SPLITS if any(s in r for r in runs.values())]
+    runs = {folder: read_run(folder, args.per_class) for folder in sorted(args.runs)}
+    keys = SPLITS if args.per_class is None else list(next(iter(runs.values())))
+    splits = [s for s in keys if any(s in r for r in runs.values())]
     print("| run | " + " | ".join(splits) + " |")
     print("|---" * (len(splits) + 1) + "|")
     for folder, r in runs.items():
