@@ -69,7 +69,10 @@ def main() -> None:
     for name, m in runs.items():
         for split in ("val", "heldout", "night", "day"):
             if split in m:
-                per = {c: round(100 * v["iou"], 1) for c, v in m[split]["per_class"].items()}
+                per = {  # IoU is None for a class neither truth nor prediction has
+                    c: None if v["iou"] is None else round(100 * v["iou"], 1)
+                    for c, v in m[split]["per_class"].items()
+                }
                 print(f"{name:9s} {split:8s} mIoU {100 * m[split]['mean']['iou']:.1f}%  {per}")
 
 
