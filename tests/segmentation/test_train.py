@@ -174,12 +174,20 @@ class TestTrain:
         off = train.TileDataset(data[2], "train", 1, 32, True, invert_prob=0.0, gamma_max=1.0)
         for d in range(4):
             assert torch.equal(plain[(d, 0)][0], off[(d, 0)][0])
-        # invert_prob 1: every crop is 255 - the plain crop (same crop, labels untouched)
-        inv = train.TileDataset(data[2], "train", 1, 32, True, invert_prob=1.0)
-        for d in range(4):
-            x, y = inv[(d, 0)]
-            x0, y0 = plain[(d, 0)]
-            assert torch.equal(x, 255 - x0) and torch.equal(y, y0)
+        # invert_prob 1: every crop is 255 - the plain crop (same crop, labels untouched). The
+        # inversion acts on the crop as read, so on these RGB tiles it is exact for an RGB model;
+        # a one-channel model then converts to grey, whose float32 weighted sum rounds to the
+        # nearest level, so 255 - grey may differ from grey(255 - rgb) by one level where the sum
+        # sits on a half (how often depends on the CPU's arithmetic)
+        for channels, tol in ((3, 0), (1, 1)):
+            plain = train.TileDataset(data[2], "train", channels, 32, True)
+            inv = train.TileDataset(data[2], "train", channels, 32, True, invert_prob=1.0)
+            for d in range(4):
+                x, y = inv[(d, 0)]
+                x0, y0 = plain[(d, 0)]
+                diff = (x.int() - (255 - x0.int())).abs()
+                assert int(diff.max()) <= tol and torch.equal(y, y0)
+                assert (diff == 0).float().mean() > 0.99  # off by one level only on ties
         # gamma: a monotonic remap, so the order of intensities is kept and 0 and 255 are fixed
         rng = np.random.default_rng(0)
         ramp = np.arange(256, dtype=np.uint8)[None].repeat(2, 0)
