@@ -40,7 +40,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", type=Path, default=Path("data"), help="a pipeline run's data/")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
-    ap.add_argument("--out", type=Path, required=True, help="scratch folder for the new teacher")
+    ap.add_argument("--out", type=Path, required=True, help="scratch folder for the new model")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--student", action="store_true", help="the student stage's recipe instead")
     args = ap.parse_args()
@@ -66,14 +66,14 @@ def main() -> None:
     own = args.data / "seg" / name / "metrics.json"
     if own.exists():
         runs["pipeline"] = json.loads(own.read_text())
-    for name, m in runs.items():
+    for label, m in runs.items():
         for split in ("val", "heldout", "night", "day"):
             if split in m:
                 per = {  # IoU is None for a class neither truth nor prediction has
                     c: None if v["iou"] is None else round(100 * v["iou"], 1)
                     for c, v in m[split]["per_class"].items()
                 }
-                print(f"{name:9s} {split:8s} mIoU {100 * m[split]['mean']['iou']:.1f}%  {per}")
+                print(f"{label:9s} {split:8s} mIoU {100 * m[split]['mean']['iou']:.1f}%  {per}")
 
 
 if __name__ == "__main__":
