@@ -44,6 +44,7 @@ Configuration (``default_conf``):
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -451,6 +452,9 @@ def main(
 ) -> Path:
     """Densify a georeferenced reconstruction; writes ``REC/dense.ply`` and ``REC/dense.yaml``.
 
+    ``dense.yaml`` holds the densifier's ``stats`` (cells kept and dropped by each check, filled
+    cells; ``seconds``: this call's wall time, writing the PLY included) and the resolved ``conf``.
+
     Args:
         conf: overrides of ``default_conf``.
         reconstruction_dir: output of ``reconstruction.main`` (``sparse/`` in the site frame).
@@ -468,6 +472,7 @@ def main(
     out = rec / "dense.ply"
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it")
+    t0 = time.perf_counter()
     if resolve_method(conf) == "patch_match":
         from .mvs import patch_match_cloud
 
@@ -489,6 +494,7 @@ def main(
             f"{rec}: no cell passed the checks; lower min_ncc/min_texture or check the poses"
         )
     write_ply(out, xyz, rgb)
+    stats = {**stats, "seconds": round(time.perf_counter() - t0, 2)}  # wall time, with the PLY
     tmp = rec / "dense.yaml.tmp"
     tmp.write_text(
         yaml.safe_dump(

@@ -12,7 +12,8 @@ Outputs (``main``)::
       database.db        # COLMAP database (features, matches)
       sparse/            # the georeferenced COLMAP model (ENU metres), cameras/images/points3D.bin
       report.yaml        # registered images, mean reprojection error, centre residuals vs GPS,
-                         # the Sim3, the resolved configuration
+                         # the Sim3, the wall time of each step (``seconds``: import, extract,
+                         # match, map, georeference, write, total), the resolved configuration
 
 Configuration (``default_conf``; presets in ``confs``):
     max_image_size: SIFT on images downscaled to this longest side (px).
@@ -25,11 +26,15 @@ Configuration (``default_conf``; presets in ``confs``):
     min_registered_fraction: fewer registered images than this fraction of the input is an error.
     min_num_matches, init_min_num_inliers, abs_pose_min_num_inliers: COLMAP mapper thresholds
         (lower them for small or weakly textured images).
-    num_threads, seed: matching and mapping threads, and the random seed, fixed for
-        reproducibility. With more than one thread pycolmap's two-view geometric verification and
-        mapping are not bit-identical between runs (measured on the twin: same images, different
-        points and camera centres), so the default is 1: a run's map, and every localisation
-        figure after it, is then the same each time.
+    num_threads, seed: mapping threads, and the random seed, fixed for reproducibility. With
+        more than one thread pycolmap's mapping is not bit-identical between runs (its bundle
+        adjustment sums in thread order), so the default is 1: a run's map, and every
+        localisation figure after it, is then the same each time.
+    matching_threads: descriptor matching and two-view geometric verification threads (-1 =
+        every core). The verification's RANSAC is seeded with ``seed`` for every image pair
+        (``TwoViewGeometryOptions.ransac.random_seed``), so its result does not depend on which
+        thread takes which pair; before that seed existed, verification on several threads drew
+        from each thread's own generator and two runs differed.
     extraction_threads: SIFT extraction threads (-1 = every core). The images are imported into
         the database in the given order first, so each keeps the id one thread would give it, and
         the database after extraction is bit-identical to one thread's (measured on the default
@@ -46,6 +51,7 @@ from __future__ import annotations
 
 import logging
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,7 +80,8 @@ default_conf = {
     "min_num_matches": 15,
     "init_min_num_inliers": 100,
     "abs_pose_min_num_inliers": 30,
-    "num_threads": 1,  # matching and mapping: 2 threads are not reproducible (see above)
+    "num_threads": 1,  # mapping: 2 threads are not reproducible (see above)
+    "matching_threads": -1,  # matching and verification: seeded per pair (see above)
     "extraction_threads": -1,  # bit-identical to one thread (see above)
     "seed": 0,
     "assume_nadir": True,
@@ -254,6 +261,15 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
     if work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True)
+    seconds: dict[str, float] = {}  # wall time of each step, for report.yaml
+    tick = time.perf_counter()
+
+    def lap(step: str) -> None:
+        nonlocal tick
+        now = time.perf_counter()
+        seconds[step] = round(now - tick, 2)
+        tick = now
+
     try:
         db = work / "database.db"
         pycolmap.set_random_seed(int(conf["seed"]))
@@ -271,6 +287,7 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             db, images.image_dir, camera_mode=pycolmap.CameraMode.SINGLE,
             image_names=images.names, options=reader,
         )  # fmt: skip
+        lap("import")
         ext = pycolmap.FeatureExtractionOptions()
         ext.num_threads = int(conf["extraction_threads"])
         ext.max_image_size = int(conf["max_image_size"])
@@ -279,8 +296,11 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             db, images.image_dir, image_names=images.names, camera_mode=pycolmap.CameraMode.SINGLE,
             reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu,
         )  # fmt: skip
+        lap("extract")
         mopt = pycolmap.FeatureMatchingOptions()
-        mopt.num_threads = int(conf["num_threads"])
+        mopt.num_threads = int(conf["matching_threads"])
+        vopt = pycolmap.TwoViewGeometryOptions()
+        vopt.ransac.random_seed = int(conf["seed"])  # the same draws for a pair on any thread
         method = conf["matching"]
         has_gps = np.isfinite(images.positions).all(1).sum() >= 3
         if method == "auto":
@@ -290,7 +310,9 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
                 else ("spatial" if has_gps else "sequential")
             )
         if method == "exhaustive":
-            pycolmap.match_exhaustive(db, matching_options=mopt, device=pycolmap.Device.cpu)
+            pycolmap.match_exhaustive(
+                db, matching_options=mopt, verification_options=vopt, device=pycolmap.Device.cpu
+            )
         elif method == "spatial":
             pairs = work / "pairs.txt"
             npairs = _write_pairs(
@@ -300,18 +322,21 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             popt = pycolmap.ImportedPairingOptions()
             popt.match_list_path = str(pairs)
             pycolmap.match_image_pairs(
-                db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu
-            )
+                db, matching_options=mopt, pairing_options=popt, verification_options=vopt,
+                device=pycolmap.Device.cpu,
+            )  # fmt: skip
         elif method == "sequential":
             popt = pycolmap.SequentialPairingOptions()
             popt.overlap = int(conf["sequential_overlap"])
             pycolmap.match_sequential(
-                db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu
-            )
+                db, matching_options=mopt, pairing_options=popt, verification_options=vopt,
+                device=pycolmap.Device.cpu,
+            )  # fmt: skip
         else:
             raise ReconstructionError(
                 f"reconstruction.matching {method!r}: use auto, exhaustive, spatial or sequential"
             )
+        lap("match")
         popt = pycolmap.IncrementalPipelineOptions()
         popt.num_threads = int(conf["num_threads"])
         popt.random_seed = int(conf["seed"])
@@ -326,10 +351,12 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             rec = _triangulate_known_poses(db, images, work / "sfm", popt, conf)
         else:
             rec = _incremental(db, images, work / "sfm", popt, conf)
+        lap("map")
         if conf["pose_source"] == "priors":
             report = georeference_reconstruction(rec, images, conf, identity=True)
         else:
             report = georeference_reconstruction(rec, images, conf)
+        lap("georeference")
         report["pose_source"] = conf["pose_source"]
         sparse = work / "sparse"
         sparse.mkdir()
@@ -337,6 +364,8 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
         shutil.rmtree(work / "sfm")
         report["num_input_images"] = len(images.names)
         report["matching"] = method
+        lap("write")
+        report["seconds"] = {**seconds, "total": round(sum(seconds.values()), 2)}
         report["conf"] = conf
         (work / "report.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
         if out.exists():

@@ -7,7 +7,8 @@ writes::
 
     OUT/last.pt        # model + optimiser + scaler + epoch + history (for resuming)
     OUT/best.pt        # the best-validation model (by mean IoU) and its config
-    OUT/history.json   # per-epoch loss, val scores, throughput (images/s)
+    OUT/history.json   # per-epoch loss, val scores, throughput (images/s), wall time of the
+                       # epoch's training and of its validation (train_seconds, val_seconds)
     OUT/val_metrics.json  # Table-III scores of best.pt on the val split
 
 Checkpoints hold only tensors and plain data, and are read with ``torch.load(weights_only=True)``.
@@ -603,7 +604,9 @@ def _main(
             loss_sum += loss_value * x.shape[0]
             bar.set_postfix(loss=f"{loss_value:.3f}")
         dt = time.perf_counter() - t0
+        t_val = time.perf_counter()
         cm = evaluate_loader(model, val_loader, device, conf, world)
+        val_dt = time.perf_counter() - t_val
         sc = metrics.scores(cm)
         miou = sc["mean"]["iou"] or 0.0
         rec = {
@@ -612,6 +615,8 @@ def _main(
             "val_miou": miou,
             "val_pixel_accuracy": sc["pixel_accuracy"],
             "images_per_s": seen * world / dt if dt else None,
+            "train_seconds": round(dt, 2),
+            "val_seconds": round(val_dt, 2),
         }
         history.append(rec)
         improved = miou > best_miou

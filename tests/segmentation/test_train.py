@@ -73,6 +73,7 @@ class TestTrain:
         hist = json.loads((run / "history.json").read_text())
         assert [h["epoch"] for h in hist] == [1, 2, 3]
         assert all(np.isfinite(h["loss"]) for h in hist)
+        assert all(h["train_seconds"] > 0 and h["val_seconds"] > 0 for h in hist)
         ckpt = torch.load(trained, map_location="cpu", weights_only=True)
         assert ckpt["epoch"] in (1, 2, 3) and ckpt["val_miou"] == max(h["val_miou"] for h in hist)
         model, conf = models.load_checkpoint(trained)
