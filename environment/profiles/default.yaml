@@ -1,4 +1,4 @@
-# lightsout pipeline parameters (the `default` profile: a quiet 2-core CPU, 39-48 minutes from a fresh clone; README, Figures).
+# lightsout pipeline parameters (the `default` profile: a quiet 2-core CPU, 39-53 minutes from a fresh clone; README, Figures).
 # One section per stage; each stage reads only its own section (and `sites`).
 # Other profiles: environment/profiles/{tiny,paper}.yaml. Switch with one command:
 #   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
