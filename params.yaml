@@ -1,6 +1,6 @@
 # lightsout pipeline parameters (the `default` profile: a quiet 2-core CPU, 39-53 minutes from a fresh clone; README, Figures).
 # One section per stage; each stage reads only its own section (and `sites`).
-# Other profiles: environment/profiles/{tiny,paper}.yaml. Switch with one command:
+# Profiles: environment/profiles/{default,quick,tiny,paper}.yaml. Switch with one command:
 #   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
 sites: [pier, vic, city, west]  # every later stage runs these: twin sites and real sites (below)
 twin:

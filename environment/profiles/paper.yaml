@@ -1,7 +1,7 @@
 # lightsout pipeline parameters: the `paper` profile (a GPU; MiT-B5 at 512x512, paper-scale flights).
 # Point aggregate.external at the data sets you have downloaded to train the teacher as the paper did.
 # One section per stage; each stage reads only its own section (and `sites`).
-# Other profiles: environment/profiles/{tiny,paper}.yaml. Switch with one command:
+# Profiles: environment/profiles/{default,quick,tiny,paper}.yaml. Switch with one command:
 #   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
 sites: [pier, vic, city, west]  # every later stage runs these: twin sites and real sites (below)
 twin:

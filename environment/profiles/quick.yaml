@@ -1,0 +1,74 @@
+# lightsout pipeline parameters: the `quick` profile (pier and city at the default scale, shorter
+# trainings: a first look at the whole pipeline in about half the default's time; README, Profiles).
+# One section per stage; each stage reads only its own section (and `sites`).
+# Profiles: environment/profiles/{default,quick,tiny,paper}.yaml. Switch with one command:
+#   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
+sites: [pier, city]  # every later stage runs these: twin sites and real sites (below)
+twin:
+  sites: [pier, city]  # generated from these presets (lightsout/twin/presets.py)
+  scale: default  # tiny | default | paper (see lightsout/twin/presets.py)
+  seed: 0
+  overrides: {}
+ingest:
+  # real sites: name -> {mapping, pairs, night: folders of DJI JPEGs, correspondences: clicked
+  # RGB-thermal pairs CSV, origin: [lat, lon, h] or null, ingest: {...}, deny_gnss: {...}}
+  # (lightsout/ingest/site.py; docs/real_flights.md). Add the name to `sites`, not to twin.sites.
+  sites: {}
+aggregate:
+  conf: {tile_size: 256}
+  external: {}  # e.g. {flair: /data/FLAIR1, uavid: /data/uavid, vdd: /data/vdd, semantic_drone: /data/sdd}
+teacher:
+  preset: cpu  # mobilenet_v2 DeepLabV3+, cosine schedule from lr 3e-3 (5 epochs, not the default's 12)
+  # input_scale 0.5: the network sees each 256 px crop at half resolution (twice the context for
+  # the same compute) and labels frames at their own size (docs/segmentation.md, session 15)
+  conf: {epochs: 5, samples_per_epoch: 1000, model: {input_size: 128, input_scale: 0.5}}
+align:
+  conf: {}
+  correspondences: {}  # site -> pairs CSV, overriding data/sites/<site>/correspondences.csv
+student:
+  preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
+  conf: {epochs: 6, samples_per_epoch: 600, model: {input_size: 128}}
+reconstruct:
+  conf: {}
+  dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
+fuse:
+  conf: {}
+localize:
+  # model_sigma_m: the map's and the segmentation's own error, which the loss curvature cannot
+  # see, fitted on session 5's default run (tools/calibrate_fixes.py; docs/localization.md)
+  conf: {model_sigma_m: 0.66}
+  ablations:  # each runs on the first max_frames frames of every night flight
+    forward_only: {loss: {lambda_r: 0.0}, max_frames: 10}
+    reverse_only: {loss: {lambda_f: 0.0}, max_frames: 10}
+    hard_matching: {loss: {matching: hard}, max_frames: 10}
+    huber_1px_3px: {loss: {huber_delta_px: 1.0, clamp_px: 3.0}, max_frames: 10}
+    huber_4px_10px: {loss: {huber_delta_px: 4.0, clamp_px: 10.0}, max_frames: 10}
+track:
+  conf:
+    # vio_bias_states: true (session 11): the position and the odometry's heading and scale
+    # errors. Since session 11 the twin's prior errs in the odometry's body frame (scale, heading
+    # offset, drift and walk) plus a wandering velocity error; over 40 draws of it per site with
+    # simulated fixes these states beat position only by 0.4-0.7 m and the drift-rate states
+    # (session 10's choice, made when the prior's error was a world-frame ramp) by 0.6-1.0 m
+    # (tools/drift_model_study.py --models vio; chosen before the pipeline's own tracks were seen,
+    # docs/tracking.md, "Session 11"). vio_drift_states (exclusive with it) suits an odometry
+    # whose error keeps one world direction; position only, the library default, neither
+    # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: the twin's VIO model
+    # errs 0.040 per metre per axis since session 11 (0.028 before; RMS over 200 seeds on the
+    # default night paths, tools/prior_roughness.py), part of it the heading and scale the states
+    # carry; kept at the library default 0.03 (the paper's 1-3% drift); a real flight takes its
+    # VIO's figure
+    # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
+    # 6); on session 6's pier the track sat 12-14 m off for the three frames more that six took
+    filter: {vio_bias_states: true, drift_per_m: 0.03, reacquire_n: 3}
+    # closed loop: each frame's search centred on the filter's prediction, radius
+    # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
+    # (the closed loop's own localiser takes the localize stage's model_sigma_m, repeated here
+    # because a stage reads only its own section)
+    closed_loop: {enabled: true, yaw: {enabled: false}, localize: {model_sigma_m: 0.66}}
+    # track.rrd: the fused and the closed-loop tracks (world/trajectory/{fused,closed_loop})
+    write_rrd: true
+    # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search
+    yaw_study: {levels_deg: [0.0, 2.0, 4.0], max_frames: 3}
+evaluate:
+  conf: {}
