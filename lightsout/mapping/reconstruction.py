@@ -32,9 +32,10 @@ Configuration (``default_conf``; presets in ``confs``):
         localisation figure after it, is then the same each time.
     matching_threads: descriptor matching and two-view geometric verification threads (-1 =
         every core). The verification's RANSAC is seeded with ``seed`` for every image pair
-        (``TwoViewGeometryOptions.ransac.random_seed``), so its result does not depend on which
-        thread takes which pair; before that seed existed, verification on several threads drew
-        from each thread's own generator and two runs differed.
+        (``TwoViewGeometryOptions.ransac.random_seed``). With that seed, one thread and two gave
+        the same database on a tiny twin site, but not on the default pier site, where two
+        threads gave other raw matches (session 17, ``tools/threads_identical.py``; cause not
+        found). So the default is 1, like mapping.
     extraction_threads: SIFT extraction threads (-1 = every core). The images are imported into
         the database in the given order first, so each keeps the id one thread would give it, and
         the database after extraction is bit-identical to one thread's (measured on the default
@@ -81,7 +82,7 @@ default_conf = {
     "init_min_num_inliers": 100,
     "abs_pose_min_num_inliers": 30,
     "num_threads": 1,  # mapping: 2 threads are not reproducible (see above)
-    "matching_threads": -1,  # matching and verification: seeded per pair (see above)
+    "matching_threads": 1,  # two threads changed the matches on a default site (see above)
     "extraction_threads": -1,  # bit-identical to one thread (see above)
     "seed": 0,
     "assume_nadir": True,

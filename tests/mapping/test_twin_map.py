@@ -67,16 +67,13 @@ def test_twin_reconstruction_and_dense_accuracy(tiny_map):
 def test_incremental_sfm_is_reproducible(tiny_site, tmp_path):
     """Two runs of the default incremental SfM on the same images give the same map, bit for bit.
 
-    Mapping on two threads differs between runs (points and centres), and with it every figure
-    the pipeline computes downstream; the default (one mapping thread) must not. Matching and
-    verification run on every core with a RANSAC seeded per pair, so one matching thread and two
-    must give the same database and the same map.
+    With two threads pycolmap's runs differ (points and centres), and with them every figure the
+    pipeline computes downstream; the default (one matching and one mapping thread) must not.
     """
     ims = _first_images(tiny_site / "flights" / "day_mapping")
     runs = []
-    for r, threads in enumerate((1, 2)):
-        conf = {"max_num_features": 4000, "matching_threads": threads}
-        rec = main(conf, ims, tmp_path / f"rec{r}")
+    for r in range(2):
+        rec = main({"max_num_features": 4000}, ims, tmp_path / f"rec{r}")
         xyz, _ = model_points(rec / "sparse")
         centres = np.array([v.centre for v in read_views(rec / "sparse")])
         runs.append((xyz, centres, yaml.safe_load((rec / "report.yaml").read_text())))
