@@ -68,6 +68,34 @@ def label_agreement(
     }
 
 
+def camera_accuracy(
+    R_est: np.ndarray, C_est: np.ndarray, R_true: np.ndarray, C_true: np.ndarray
+) -> dict[str, float]:
+    """Registered cameras against their true poses: centre offsets and rotation angles.
+
+    Args:
+        R_est, C_est: (N, 3, 3) world-from-camera rotations and (N, 3) centres of the model.
+        R_true, C_true: the same cameras' true poses, in the same frame.
+
+    Returns:
+        horizontal RMSE, median and max and vertical RMSE of the centre offsets (m), and the
+        median and max angle of ``R_true^T R_est`` (degrees).
+    """
+    d = np.asarray(C_est, float) - np.asarray(C_true, float)
+    h = np.hypot(d[:, 0], d[:, 1])
+    cos = (np.einsum("nji,nji->n", np.asarray(R_true, float), np.asarray(R_est, float)) - 1) / 2
+    ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return {
+        "num_cameras": int(len(d)),
+        "horizontal_rmse_m": float(np.sqrt(np.mean(h**2))),
+        "horizontal_median_m": float(np.median(h)),
+        "horizontal_max_m": float(h.max()),
+        "vertical_rmse_m": float(np.sqrt(np.mean(d[:, 2] ** 2))),
+        "rotation_median_deg": float(np.median(ang)),
+        "rotation_max_deg": float(ang.max()),
+    }
+
+
 def evaluate_twin(
     site_dir: str | Path, reconstruction_dir: str | Path, map_dir: str | Path | None = None
 ) -> dict:

@@ -2,7 +2,8 @@
 
 Steps: SIFT features; matching (exhaustive for small sets, else the GPS-nearest pairs, written as
 an imported pair list, or sequential when there is no GPS); incremental mapping (single model,
-fixed seed and threads); a robust Sim3 from the SfM camera centres to the flight's positions
+fixed seed and threads), with the RTK positions as position priors in its bundle adjustments
+(``prior_position_std_m``); a robust Sim3 from the SfM camera centres to the flight's positions
 (``georeference.fit_sim3``, with viewing-direction priors so a single-line flight cannot leave the
 model rolled about the track); the model is transformed into ENU and written.
 
@@ -46,6 +47,17 @@ Configuration (``default_conf``; presets in ``confs``):
         with the flight's RTK positions and gimbal attitude as fixed poses: for weakly textured
         images where SfM registers too few; centre residuals are then zero by construction).
     assume_nadir: without attitude, take (0, 0, -1) as every photo's viewing direction prior.
+    prior_position_std_m: per ``position_source`` (``rtk``, ``gps``), the standard deviation (m,
+        east/north/up) with which the mapper's bundle adjustments hold each camera centre to its
+        position (COLMAP's pose priors, ``use_prior_position``, with a robust loss), or null to
+        map without them. Without priors the model is only as good as the images make it: on the
+        default pier site, where the flight starts over open water, SfM placed the first camera
+        3.9 m from its true position and turned some cameras by up to 1.7 degrees, which no
+        similarity transform undoes; with RTK priors at 2-3 cm every camera is within 3.1 cm of
+        the truth and 0.06 degrees (docs/mapping.md, "Session 18"). Consumer GPS (``gps``, metres
+        off and altitude drifting) is off by default: it is not measured here. With priors
+        the report's centre residuals show the agreement with the priors, not the accuracy; the
+        twin's ``evaluation.yaml`` scores the cameras against the true poses.
 """
 
 from __future__ import annotations
@@ -87,6 +99,8 @@ default_conf = {
     "seed": 0,
     "assume_nadir": True,
     "pose_source": "sfm",
+    # RTK as the twin's (1-1.5 cm) and DJI's fixed solutions give; null = no priors for that source
+    "prior_position_std_m": {"rtk": [0.02, 0.02, 0.03], "gps": None},
     "georeference": dict(georeference_conf),
 }
 
@@ -128,6 +142,8 @@ class ImageSet:
         frame: the site frame.
         camera: calibrated intrinsics shared by all images, or None (COLMAP estimates them).
         frame_ids: (N,) ids to report residuals by (defaults to names).
+        position_sources: (N,) where each position came from (``rtk``, ``gps``, ``none``, as in a
+            flight's ``position_source``); None means ``gps``.
     """
 
     image_dir: Path
@@ -138,6 +154,7 @@ class ImageSet:
     camera: Camera | None = None
     frame_ids: list[str] | None = None
     R_world_from_cam: np.ndarray | None = None
+    position_sources: list[str] | None = None
 
 
 def image_set_from_flight(flight_dir: str | Path, camera: str = "rgb") -> ImageSet:
@@ -157,7 +174,7 @@ def image_set_from_flight(flight_dir: str | Path, camera: str = "rgb") -> ImageS
     pos[(rows.position_source == "none").to_numpy() | ~np.isfinite(C).all(1)] = np.nan
     return ImageSet(
         fl.root, rows[col].tolist(), pos, R[:, :, 2], fl.frame,
-        fl.cameras[camera], rows.frame_id.tolist(), R,
+        fl.cameras[camera], rows.frame_id.tolist(), R, rows.position_source.tolist(),
     )  # fmt: skip
 
 
@@ -255,6 +272,7 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
         raise ReconstructionError(
             f"{len(images.names)} images given; SfM needs at least 3 overlapping photos"
         )
+    _prior_stds(conf["prior_position_std_m"])  # a bad value fails before any work
     logger.info(
         "reconstruction of %d images from %s, conf %s", len(images.names), images.image_dir, conf
     )
@@ -347,6 +365,11 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
         popt.mapper.abs_pose_min_num_inliers = int(conf["abs_pose_min_num_inliers"])
         popt.ba_refine_focal_length = bool(conf["refine_intrinsics"])
         popt.ba_refine_extra_params = bool(conf["refine_intrinsics"])
+        priors = {"num_images": 0}
+        if conf["pose_source"] == "sfm":
+            priors = _write_position_priors(db, images, conf["prior_position_std_m"])
+            popt.use_prior_position = priors["num_images"] >= 3
+            popt.use_robust_loss_on_prior_position = True
         (work / "sfm").mkdir()
         if conf["pose_source"] == "priors":
             rec = _triangulate_known_poses(db, images, work / "sfm", popt, conf)
@@ -359,6 +382,7 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             report = georeference_reconstruction(rec, images, conf)
         lap("georeference")
         report["pose_source"] = conf["pose_source"]
+        report["position_priors"] = priors
         sparse = work / "sparse"
         sparse.mkdir()
         rec.write(str(sparse))
@@ -383,6 +407,65 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
         report["centre_residual_rmse_m"],
     )  # fmt: skip
     return out
+
+
+def _prior_stds(std_by_source: dict) -> dict[str, np.ndarray | None]:
+    """``prior_position_std_m`` checked: per source three positive stds (a scalar is all three) or None."""
+    out: dict[str, np.ndarray | None] = {}
+    for source, std in std_by_source.items():
+        if std is None:
+            out[source] = None
+            continue
+        try:
+            arr = np.broadcast_to(np.asarray(std, dtype=float), (3,)).copy()
+        except (TypeError, ValueError):
+            arr = np.full(3, np.nan)
+        if not (np.isfinite(arr).all() and (arr > 0).all()):
+            raise ReconstructionError(
+                f"reconstruction.prior_position_std_m.{source} = {std!r}: give one or three "
+                "positive standard deviations in metres (east, north, up), or null for no priors"
+            )
+        out[source] = arr
+    return out
+
+
+def _write_position_priors(db: Path, images: ImageSet, std_by_source: dict) -> dict:
+    """Write each located image's position as a COLMAP pose prior with its source's std.
+
+    Returns:
+        ``num_images`` with a prior and the ``std_m`` used per source. Fewer than 3 priors leave the
+        mapper without them (``main`` then maps as without priors).
+    """
+    import pycolmap
+
+    sources = images.position_sources or ["gps"] * len(images.names)
+    std_by_source = _prior_stds(std_by_source)
+    by_name = {n: i for i, n in enumerate(images.names)}
+    used: dict[str, list[float]] = {}
+    n = 0
+    database = pycolmap.Database.open(str(db))
+    try:
+        # pycolmap's import may have written the photos' EXIF GPS as WGS84 priors; these are
+        # replaced, since the mapper wants every prior in one coordinate system
+        database.clear_pose_priors()
+        for im in database.read_all_images():
+            i = by_name[im.name]
+            std = std_by_source.get(sources[i])
+            if std is None or not np.isfinite(images.positions[i]).all():
+                continue
+            prior = pycolmap.PosePrior()
+            camera = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, im.camera_id)
+            prior.corr_data_id = pycolmap.data_t(camera, im.image_id)
+            prior.position = images.positions[i]
+            prior.position_covariance = np.diag(std**2)
+            prior.coordinate_system = pycolmap.PosePriorCoordinateSystem.CARTESIAN
+            database.write_pose_prior(prior)
+            used[sources[i]] = std.tolist()
+            n += 1
+    finally:
+        database.close()
+    logger.info("position priors for %d of %d images (std %s)", n, len(images.names), used)
+    return {"num_images": n, "std_m": used}
 
 
 def _incremental(db: Path, images: ImageSet, out: Path, popt, conf: dict):

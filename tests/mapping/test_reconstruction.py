@@ -85,3 +85,38 @@ def test_textureless_images_register_nothing(tmp_path):
     with pytest.raises(ReconstructionError, match="no model|registered"):
         main({}, ims, tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("std", [[-0.02, 0.02, 0.03], [0.02, float("nan"), 0.03], "cm", [0.1, 0.2]])
+def test_bad_prior_std_fails_before_any_work(tmp_path, std):
+    from lightsout.geometry.geodesy import LocalFrame
+    from lightsout.mapping.reconstruction import ImageSet
+
+    names = [f"{i}.png" for i in range(3)]  # never read: the check comes first
+    ims = ImageSet(tmp_path, names, np.zeros((3, 3)), None, LocalFrame(0, 0, 0))
+    with pytest.raises(ReconstructionError, match="prior_position_std_m.rtk"):
+        main({"prior_position_std_m": {"rtk": std}}, ims, tmp_path / "out")
+    assert not (tmp_path / "out").exists() and not (tmp_path / "out.partial").exists()
+
+
+def test_camera_accuracy_hand_worked():
+    from lightsout.mapping.evaluate import camera_accuracy
+
+    def rot_z(a):
+        c, s = np.cos(a), np.sin(a)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    R_true = np.stack([np.eye(3), rot_z(np.radians(30.0))])
+    C_true = np.array([[0.0, 0.0, 100.0], [10.0, 0.0, 100.0]])
+    # camera 0: 3-4-5 m off horizontally, 1 m up, turned 10 degrees about its optical axis;
+    # camera 1: exact
+    R_est = np.stack([np.eye(3) @ rot_z(np.radians(10.0)), R_true[1]])
+    C_est = C_true + [[3.0, 4.0, 1.0], [0.0, 0.0, 0.0]]
+    acc = camera_accuracy(R_est, C_est, R_true, C_true)
+    assert acc["num_cameras"] == 2
+    assert acc["horizontal_max_m"] == pytest.approx(5.0)
+    assert acc["horizontal_rmse_m"] == pytest.approx(np.sqrt(25.0 / 2))
+    assert acc["horizontal_median_m"] == pytest.approx(2.5)
+    assert acc["vertical_rmse_m"] == pytest.approx(np.sqrt(0.5))
+    assert acc["rotation_max_deg"] == pytest.approx(10.0)
+    assert acc["rotation_median_deg"] == pytest.approx(5.0)

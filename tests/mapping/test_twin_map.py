@@ -17,6 +17,7 @@ from lightsout.mapping.fuse import main as fuse_main
 from lightsout.mapping.fuse import views_from_flight
 from lightsout.mapping.import_cloud import read_cloud
 from lightsout.mapping.reconstruction import ImageSet, default_conf, image_set_from_flight, main
+from lightsout.mapping.stage import _cameras_vs_truth
 from lightsout.semantic_map import read_map
 
 twin = pytest.importorskip("lightsout.twin")
@@ -35,7 +36,7 @@ def _first_images(flight, k: int = 21) -> ImageSet:
     k = min(k, len(full.names))
     return ImageSet(
         full.image_dir, full.names[:k], full.positions[:k], full.axes[:k], full.frame,
-        full.camera, full.frame_ids[:k], full.R_world_from_cam[:k],
+        full.camera, full.frame_ids[:k], full.R_world_from_cam[:k], full.position_sources[:k],
     )  # fmt: skip
 
 
@@ -84,6 +85,13 @@ def test_incremental_sfm_is_reproducible(tiny_site, tmp_path):
     np.testing.assert_array_equal(c0, c1)
     # and the map is georeferenced: the SfM centres sit on the flight's RTK positions
     assert rep0["centre_residual_rmse_m"] < 0.5, rep0["centre_residual_rmse_m"]
+    # the mapper held every camera to its RTK position (the twin's RTK errs by 1-1.5 cm), so
+    # against the *true* poses the cameras are within a few centimetres and a tenth of a degree
+    assert rep0["position_priors"]["num_images"] == len(ims.names)
+    acc = _cameras_vs_truth(tiny_site / "flights" / "day_mapping", tmp_path / "rec0")
+    assert acc["num_cameras"] == rep0["num_registered_images"]
+    assert acc["horizontal_rmse_m"] < 0.05 and acc["vertical_rmse_m"] < 0.05, acc
+    assert acc["rotation_max_deg"] < 0.1, acc
     # the report says where the time went, step by step
     steps = rep0["seconds"]
     assert list(steps) == ["import", "extract", "match", "map", "georeference", "write", "total"]
