@@ -106,6 +106,14 @@ def test_outputs_exist_and_are_sane(pipeline):
         fusion = yaml.safe_load((d / "map" / site / "map" / "fusion.yaml").read_text())
         kept = json.dumps(fusion)
         assert "kept" in kept
+        # the report's map metrics carry the pruning, and on twin sites the map against the truth
+        row = metrics["map"][site]
+        assert row["prune_kept_fraction"] == fusion["prune"]["kept_fraction"]
+        if site != REAL:
+            assert 0 < row["dense_median_m"] < 1.0, row
+            # mapped with the RTK priors: the cameras sit within centimetres of the true poses
+            assert row["cameras_num_cameras"] == row["num_registered_images"]
+            assert row["cameras_horizontal_rmse_m"] < 0.1, row
         assert (d / "map" / site / "map" / "map" / "map.ply").exists()
         for tum in ("estimate", "truth", "prior"):
             assert (d / "report" / "trajectories" / f"{site}_{tum}.tum").exists()
@@ -157,6 +165,11 @@ def test_real_site_runs_through_every_stage(pipeline):
     m = json.loads((d / "report" / "metrics.json").read_text())["localisation"][REAL]
     assert m["frames"] >= 1 and 0 <= m["median_2d"] < 60.0
     assert not (d / "map" / REAL / "reconstruction" / "evaluation.yaml").exists()  # no true surface
+    row = json.loads((d / "report" / "metrics.json").read_text())["map"][REAL]
+    assert not any(k.startswith(("dense_", "cameras_")) for k in row), row  # nothing made up
+    # its DJI positions are RTK-fixed (RtkFlag 50), so the mapper held every camera to them
+    rec = yaml.safe_load((d / "map" / REAL / "reconstruction" / "report.yaml").read_text())
+    assert rec["position_priors"]["num_images"] == rec["num_input_images"], rec["position_priors"]
     assert (d / "map" / REAL / "map" / "map" / "map.ply").exists()
     assert f"Real sites: {REAL};" in (d / "report" / "report.md").read_text()
     fit = json.loads((d / "seg" / "aligned" / "summary.json").read_text())["homography_fit"]

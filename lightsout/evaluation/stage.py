@@ -6,7 +6,9 @@ Inputs, all produced by the pipeline (``dvc.yaml`` declares each as a dependency
   site's GNSS), and ``site.yaml`` (``source: real`` for a real site).
 - ``{data_root}/loc/<site>/estimates.csv`` (+ ``labels/``, ``ablations/<name>/estimates.csv``).
 - ``{data_root}/map/<site>/map/map``: the pruned semantic map; ``.../reconstruction/report.yaml``,
-  ``.../map/fusion.yaml``, ``.../map/evaluation.yaml``: map statistics.
+  ``.../reconstruction/evaluation.yaml`` (twin: dense cloud and cameras against the truth),
+  ``.../map/fusion.yaml`` (its ``prune`` section, as ``prune_*``), ``.../map/evaluation.yaml``:
+  map statistics, in the report's ``map`` section and ``metrics.json``.
 - ``{data_root}/seg/{teacher,student}/metrics.json``: segmentation scores.
 - ``{data_root}/track/<site>/``: the track stage: ``metrics.json`` (comparison of drift only /
   fixes only / fused / closed loop, consistency, closed-loop summary), ``yaw_study.csv`` (when the
@@ -98,10 +100,17 @@ def evaluate_pipeline(
     map_rows = {}
     for site in sites:
         row = {}
-        for rel in ("reconstruction/report.yaml", "map/fusion.yaml", "map/evaluation.yaml"):
+        for rel in (
+            "reconstruction/report.yaml",
+            "reconstruction/evaluation.yaml",  # twin only: dense cloud and cameras vs truth
+            "map/fusion.yaml",
+            "map/evaluation.yaml",
+        ):
             p = root / "map" / site / rel
             if p.exists():
                 d = _read_any(p)
+                if rel == "map/fusion.yaml":  # nested: the pruning's counts and kept fraction
+                    d = {f"prune_{k}": v for k, v in (d.get("prune") or {}).items()}
                 row.update(
                     {
                         k: v

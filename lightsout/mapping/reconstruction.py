@@ -356,20 +356,11 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
                 f"reconstruction.matching {method!r}: use auto, exhaustive, spatial or sequential"
             )
         lap("match")
-        popt = pycolmap.IncrementalPipelineOptions()
-        popt.num_threads = int(conf["num_threads"])
-        popt.random_seed = int(conf["seed"])
-        popt.multiple_models = False
-        popt.min_num_matches = int(conf["min_num_matches"])
-        popt.mapper.init_min_num_inliers = int(conf["init_min_num_inliers"])
-        popt.mapper.abs_pose_min_num_inliers = int(conf["abs_pose_min_num_inliers"])
-        popt.ba_refine_focal_length = bool(conf["refine_intrinsics"])
-        popt.ba_refine_extra_params = bool(conf["refine_intrinsics"])
+        popt = mapping_options(conf)
         priors = {"num_images": 0}
         if conf["pose_source"] == "sfm":
             priors = _write_position_priors(db, images, conf["prior_position_std_m"])
             popt.use_prior_position = priors["num_images"] >= 3
-            popt.use_robust_loss_on_prior_position = True
         (work / "sfm").mkdir()
         if conf["pose_source"] == "priors":
             rec = _triangulate_known_poses(db, images, work / "sfm", popt, conf)
@@ -407,6 +398,25 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
         report["centre_residual_rmse_m"],
     )  # fmt: skip
     return out
+
+
+def mapping_options(conf: dict):
+    """pycolmap's incremental mapping options for a resolved ``conf`` (priors still off)."""
+    import pycolmap
+
+    popt = pycolmap.IncrementalPipelineOptions()
+    popt.num_threads = int(conf["num_threads"])
+    popt.random_seed = int(conf["seed"])
+    popt.multiple_models = False
+    popt.min_num_matches = int(conf["min_num_matches"])
+    popt.mapper.init_min_num_inliers = int(conf["init_min_num_inliers"])
+    popt.mapper.abs_pose_min_num_inliers = int(conf["abs_pose_min_num_inliers"])
+    popt.ba_refine_focal_length = bool(conf["refine_intrinsics"])
+    popt.ba_refine_extra_params = bool(conf["refine_intrinsics"])
+    popt.use_robust_loss_on_prior_position = (
+        True  # an RTK float or a multipath jump stays an outlier
+    )
+    return popt
 
 
 def _prior_stds(std_by_source: dict) -> dict[str, np.ndarray | None]:
