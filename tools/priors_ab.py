@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from lightsout.mapping import reconstruction as R
-from lightsout.mapping.stage import _cameras_vs_truth
+from lightsout.mapping.evaluate import cameras_vs_truth
 
 
 def main() -> None:
@@ -42,15 +42,14 @@ def main() -> None:
         db = run / "database.db"
         shutil.copy(a.reconstruction / "database.db", db)
         popt = R.mapping_options(conf)
-        priors = R._write_position_priors(db, images, conf["prior_position_std_m"])
-        popt.use_prior_position = priors["num_images"] >= 3
+        priors = R.write_position_priors(db, images, conf["prior_position_std_m"], popt)
         tick = time.perf_counter()
         rec = R._incremental(db, images, run / "sfm", popt, conf)
         seconds = time.perf_counter() - tick
         R.georeference_reconstruction(rec, images, conf)
         (run / "sparse").mkdir()
         rec.write(str(run / "sparse"))
-        acc = _cameras_vs_truth(a.flight, run)
+        acc = cameras_vs_truth(a.flight, run)
         acc = {k: round(v, 4) if isinstance(v, float) else v for k, v in acc.items()}
         print(json.dumps({"rtk_std_m": std, "priors": priors["num_images"],
                           "points": rec.num_points3D(), "map_s": round(seconds, 1),

@@ -66,6 +66,16 @@ def _read_any(path: Path) -> dict:
     )
 
 
+#: the map statistics the report gathers per site: (file under ``map/<site>``, the section
+#: whose numbers it takes, prefixed with the section's name; None: the file's top level)
+_MAP_STATS = (
+    ("reconstruction/report.yaml", None),
+    ("reconstruction/evaluation.yaml", None),  # twin only: dense cloud and cameras vs truth
+    ("map/fusion.yaml", "prune"),  # the pruning's counts and kept fraction
+    ("map/evaluation.yaml", None),
+)
+
+
 def evaluate_pipeline(
     conf: dict | None, sites: list[str], out_dir: str | Path, data_root: str | Path = "data"
 ) -> Path:
@@ -100,17 +110,12 @@ def evaluate_pipeline(
     map_rows = {}
     for site in sites:
         row = {}
-        for rel in (
-            "reconstruction/report.yaml",
-            "reconstruction/evaluation.yaml",  # twin only: dense cloud and cameras vs truth
-            "map/fusion.yaml",
-            "map/evaluation.yaml",
-        ):
+        for rel, section in _MAP_STATS:
             p = root / "map" / site / rel
             if p.exists():
                 d = _read_any(p)
-                if rel == "map/fusion.yaml":  # nested: the pruning's counts and kept fraction
-                    d = {f"prune_{k}": v for k, v in (d.get("prune") or {}).items()}
+                if section:
+                    d = {f"{section}_{k}": v for k, v in (d.get(section) or {}).items()}
                 row.update(
                     {
                         k: v

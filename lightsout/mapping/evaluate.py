@@ -96,6 +96,23 @@ def camera_accuracy(
     }
 
 
+def cameras_vs_truth(flight_dir: str | Path, reconstruction_dir: str | Path) -> dict[str, float]:
+    """``camera_accuracy`` of the registered cameras of ``reconstruction_dir/sparse`` against the
+    true poses of the flight they came from (``truth/poses.csv``: a twin flight)."""
+    from ..flight import read_flight
+    from .colmap_io import read_views
+
+    fl = read_flight(flight_dir)
+    views = {v.name: v for v in read_views(Path(reconstruction_dir) / "sparse")}
+    rows = fl.frames[fl.frames["image_rgb"].isin(list(views))]
+    truth = fl.truth.set_index("frame_id").loc[rows.frame_id].reset_index()
+    R_true, C_true = fl.camera_pose("rgb", truth)
+    names = rows["image_rgb"].tolist()
+    R_est = np.array([views[n].R_world_from_cam for n in names])
+    C_est = np.array([views[n].centre for n in names])
+    return camera_accuracy(R_est, C_est, R_true, C_true)
+
+
 def evaluate_twin(
     site_dir: str | Path, reconstruction_dir: str | Path, map_dir: str | Path | None = None
 ) -> dict:

@@ -357,10 +357,9 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
             )
         lap("match")
         popt = mapping_options(conf)
-        priors = {"num_images": 0}
+        priors = {"num_images": 0, "std_m": {}}
         if conf["pose_source"] == "sfm":
-            priors = _write_position_priors(db, images, conf["prior_position_std_m"])
-            popt.use_prior_position = priors["num_images"] >= 3
+            priors = write_position_priors(db, images, conf["prior_position_std_m"], popt)
         (work / "sfm").mkdir()
         if conf["pose_source"] == "priors":
             rec = _triangulate_known_poses(db, images, work / "sfm", popt, conf)
@@ -439,12 +438,13 @@ def _prior_stds(std_by_source: dict) -> dict[str, np.ndarray | None]:
     return out
 
 
-def _write_position_priors(db: Path, images: ImageSet, std_by_source: dict) -> dict:
-    """Write each located image's position as a COLMAP pose prior with its source's std.
+def write_position_priors(db: Path, images: ImageSet, std_by_source: dict, popt) -> dict:
+    """Write each located image's position as a COLMAP pose prior with its source's std, and
+    turn the priors on in the mapping options ``popt`` where there are at least 3.
 
     Returns:
-        ``num_images`` with a prior and the ``std_m`` used per source. Fewer than 3 priors leave the
-        mapper without them (``main`` then maps as without priors).
+        ``num_images`` with a prior and the ``std_m`` used per source. With fewer than 3 priors
+        the mapper maps as without them.
     """
     import pycolmap
 
@@ -474,6 +474,7 @@ def _write_position_priors(db: Path, images: ImageSet, std_by_source: dict) -> d
             n += 1
     finally:
         database.close()
+    popt.use_prior_position = n >= 3
     logger.info("position priors for %d of %d images (std %s)", n, len(images.names), used)
     return {"num_images": n, "std_m": used}
 

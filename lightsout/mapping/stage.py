@@ -19,7 +19,7 @@ import yaml
 
 from ..flight import read_flight
 from . import densify, fuse, reconstruction
-from .evaluate import camera_accuracy, cloud_accuracy, label_agreement
+from .evaluate import cameras_vs_truth, cloud_accuracy, label_agreement
 from .import_cloud import read_ply
 
 logger = logging.getLogger(__name__)
@@ -49,26 +49,11 @@ def reconstruct_flight(
         true_xyz, _ = sample_surface_points(site, spacing_m=0.25)
         xyz, _ = read_ply(Path(dense))
         scores = {f"dense_{k}": v for k, v in cloud_accuracy(xyz, true_xyz).items()}
-        scores.update({f"cameras_{k}": v for k, v in _cameras_vs_truth(flight_dir, out).items()})
+        scores.update({f"cameras_{k}": v for k, v in cameras_vs_truth(flight_dir, out).items()})
         result.update(scores)
         (out / "evaluation.yaml").write_text(yaml.safe_dump(scores, sort_keys=False))
     _record_reconstruction(out / "reconstruction.rrd", Path(dense), out / "sparse")
     return result
-
-
-def _cameras_vs_truth(flight_dir: Path, rec_dir: Path) -> dict:
-    """The registered cameras of ``rec_dir/sparse`` against the twin flight's true poses."""
-    from .colmap_io import read_views
-
-    fl = read_flight(flight_dir)
-    views = {v.name: v for v in read_views(rec_dir / "sparse")}
-    rows = fl.frames[fl.frames["image_rgb"].isin(list(views))]
-    truth = fl.truth.set_index("frame_id").loc[rows.frame_id].reset_index()
-    R_true, C_true = fl.camera_pose("rgb", truth)
-    names = rows["image_rgb"].tolist()
-    R_est = np.array([views[n].R_world_from_cam for n in names])
-    C_est = np.array([views[n].centre for n in names])
-    return camera_accuracy(R_est, C_est, R_true, C_true)
 
 
 def _record_reconstruction(

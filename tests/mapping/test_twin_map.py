@@ -12,12 +12,11 @@ import yaml
 
 from lightsout.mapping.colmap_io import model_points, read_views
 from lightsout.mapping.densify import main as densify_main
-from lightsout.mapping.evaluate import cloud_accuracy, label_agreement
+from lightsout.mapping.evaluate import cameras_vs_truth, cloud_accuracy, label_agreement
 from lightsout.mapping.fuse import main as fuse_main
 from lightsout.mapping.fuse import views_from_flight
 from lightsout.mapping.import_cloud import read_cloud
 from lightsout.mapping.reconstruction import ImageSet, default_conf, image_set_from_flight, main
-from lightsout.mapping.stage import _cameras_vs_truth
 from lightsout.semantic_map import read_map
 
 twin = pytest.importorskip("lightsout.twin")
@@ -88,7 +87,7 @@ def test_incremental_sfm_is_reproducible(tiny_site, tmp_path):
     # the mapper held every camera to its RTK position (the twin's RTK errs by 1-1.5 cm), so
     # against the *true* poses the cameras are within a few centimetres and a tenth of a degree
     assert rep0["position_priors"]["num_images"] == len(ims.names)
-    acc = _cameras_vs_truth(tiny_site / "flights" / "day_mapping", tmp_path / "rec0")
+    acc = cameras_vs_truth(tiny_site / "flights" / "day_mapping", tmp_path / "rec0")
     assert acc["num_cameras"] == rep0["num_registered_images"]
     assert acc["horizontal_rmse_m"] < 0.05 and acc["vertical_rmse_m"] < 0.05, acc
     assert acc["rotation_max_deg"] < 0.1, acc
