@@ -25,7 +25,9 @@ OpenCV pixel-centre convention) maps RGB pixels into the thermal image for the w
 Config keys (``default_conf``): ``crop_size``, ``ransac_px`` (RANSAC inlier threshold, thermal
 pixels), ``rgb_camera``/``thermal_camera`` (camera ids in the flight), ``auto_points_per_frame``
 and ``auto_frames`` (automatic correspondences), ``val_fraction``, ``seed``, ``batch_size``,
-``device``.
+``device``, ``min_confidence`` (teacher pixels whose softmax maximum is below it become
+``IGNORE`` in the pseudo-labels, so the student is not taught the teacher's guesses; 0 = keep
+every pixel, as the paper does).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import torch
 from tqdm import tqdm
 
 from .. import taxonomy as tx
-from ..config import merge_conf
+from ..config import ConfigError, merge_conf
 from ..flight import Flight, read_depth_png, read_flight
 from . import metrics, models
 from .aggregate import split_of
@@ -60,6 +62,7 @@ default_conf = {
     "val_fraction": 0.15,
     "seed": 0,
     "device": "auto",
+    "min_confidence": 0.0,
 }
 
 CORRESPONDENCE_COLUMNS = ["u_rgb", "v_rgb", "u_thermal", "v_thermal"]
@@ -411,6 +414,8 @@ def main(
         ``out_dir``.
     """
     conf = merge_conf(default_conf, conf, "align")
+    if not 0.0 <= conf["min_confidence"] < 1.0:
+        raise ConfigError(f"align.min_confidence must be in [0, 1), got {conf['min_confidence']}")
     logger.info("align conf: %s", json.dumps(conf))
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
@@ -436,6 +441,7 @@ def main(
     cam_t = flight.cameras[tc]
     rows, problems = [], []
     cm_pseudo = np.zeros((tx.NUM_CLASSES, tx.NUM_CLASSES), np.int64)  # truth x pseudo-label
+    n_valid = n_unsure = 0  # overlap pixels, and those the teacher was unsure of
     for fid in tqdm(list(flight.frames.frame_id), desc="align", unit="frame", leave=False):
         p_r, p_t = flight.image_path(rc, fid), flight.image_path(tc, fid)
         if p_r is None or p_t is None or not p_r.exists() or not p_t.exists():
@@ -458,8 +464,12 @@ def main(
         warped, valid = warp_rgb_to_thermal(
             rgb, fit.H_T_from_R, (cam_t.width, cam_t.height), conf["crop_size"]
         )
-        cls, _ = predict(model, warped, 3, device)
+        cls, confidence = predict(model, warped, 3, device)
         cls[~valid] = tx.IGNORE
+        n_valid += int(valid.sum())
+        unsure = valid & (confidence < conf["min_confidence"])
+        n_unsure += int(unsure.sum())
+        cls[unsure] = tx.IGNORE
         x0, y0, s = crop_box(cam_t.width, cam_t.height, conf["crop_size"])
         cv2.imwrite(str(tmp / "images" / f"{fid}.png"), th[y0 : y0 + s, x0 : x0 + s])
         cv2.imwrite(str(tmp / "labels" / f"{fid}.png"), cls)
@@ -524,7 +534,10 @@ def main(
         "skipped": len(problems),
         "problems": problems,
         "homography": hom,
-        # how good the teacher's pseudo-labels are, where the flight has true thermal labels
+        # the share of the RGB-thermal overlap left unlabelled by ``min_confidence``
+        "low_confidence_fraction": n_unsure / n_valid if n_valid else None,
+        # how good the teacher's pseudo-labels are (the pixels they keep), where the flight has
+        # true thermal labels
         "pseudo_label_vs_truth": metrics.scores(cm_pseudo) if cm_pseudo.sum() else None,
     }
     (tmp / "summary.json").write_text(json.dumps(summary, indent=2))

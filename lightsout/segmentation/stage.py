@@ -253,7 +253,7 @@ def align_flights(
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    parts, summaries = [], {}
+    parts, summaries, labels_by_flight = [], {}, {}
     for f in flights:
         label = _flight_label(Path(f))
         d = Path(
@@ -269,11 +269,22 @@ def align_flights(
         summaries[label] = {
             k: fit[k] for k in ("n_points", "n_inliers", "rmse_px", "median_px", "correspondences")
         }
+        flight_summary = json.loads((d / "summary.json").read_text())
+        pl = flight_summary["pseudo_label_vs_truth"]
+        labels_by_flight[label] = {
+            "low_confidence_fraction": flight_summary["low_confidence_fraction"],
+            "vs_truth_miou": None if pl is None else pl["mean"]["iou"],
+            "vs_truth_pixel_accuracy": None if pl is None else pl["pixel_accuracy"],
+        }
     pd.concat(parts).to_csv(tmp / "manifest.csv", index=False)
     labels = {_flight_label(Path(f)): Path(f) for f in flights}
     record_alignment(tmp / "align.rrd", {k: tmp / k for k in labels}, labels)
     (tmp / "summary.json").write_text(
-        json.dumps({"flights": flights, "homography_fit": summaries}, indent=1) + "\n"
+        json.dumps(
+            {"flights": flights, "homography_fit": summaries, "pseudo_labels": labels_by_flight},
+            indent=1,
+        )
+        + "\n"
     )
     if out.exists():
         shutil.rmtree(out)
@@ -282,4 +293,5 @@ def align_flights(
         "frames": int(sum(len(p) for p in parts)),
         "flights": len(parts),
         "homography_fit": summaries,
+        "pseudo_labels": labels_by_flight,
     }

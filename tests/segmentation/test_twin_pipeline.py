@@ -8,10 +8,12 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from lightsout import taxonomy as tx
+from lightsout.config import ConfigError
 from lightsout.flight import read_flight
-from lightsout.segmentation import aggregate, align, evaluate, infer, train
+from lightsout.segmentation import aggregate, align, evaluate, infer, models, train
 
 TINY = {
     "model": {"encoder": "mobilenet_v2", "input_size": 64},
@@ -108,6 +110,54 @@ def test_aligned_set(site, stages):
             rgb, np.array(hom["H_T_from_R"]), (cam_t.width, cam_t.height), 512
         )
         assert ((pseudo == tx.IGNORE) == ~valid).all()  # ignore exactly outside the overlap
+
+
+def test_unsure_teacher_pixels_become_ignore(site, stages, tmp_path):
+    """``min_confidence`` blanks exactly the overlap pixels whose softmax maximum is below it."""
+    # the tiny teacher is sure of nearly every pixel; its head scaled down spreads its softmax
+    ckpt = torch.load(stages["teacher"], weights_only=True)
+    for key in ("head.weight", "head.bias"):
+        ckpt["model"][key] = ckpt["model"][key] * 0.05
+    teacher = tmp_path / "soft_teacher.pt"
+    torch.save(ckpt, teacher)
+    model, _ = models.load_checkpoint(teacher)
+    man = aggregate.read_manifest(stages["aligned"])
+    conf = {}
+    for row in man.itertuples():  # the teacher's softmax on the warped RGB, computed here
+        rgb = cv2.cvtColor(
+            cv2.imread(str(stages["aligned"] / "rgb" / f"{row.tile_id}.png")), cv2.COLOR_BGR2RGB
+        )
+        x = torch.from_numpy(rgb.transpose(2, 0, 1).copy())[None]
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            logits = model(models.normalize(x))
+        conf[row.tile_id] = torch.softmax(logits.float(), 1)[0].max(0).values.numpy()
+    threshold = float(np.median(np.concatenate([c.ravel() for c in conf.values()])))
+    assert 0 < threshold < 1
+    full_dir = align.main({"crop_size": 512}, site / "flights/day_pairs", teacher, tmp_path / "all")
+    out = align.main(
+        {"crop_size": 512, "min_confidence": threshold},
+        site / "flights/day_pairs",
+        teacher,
+        tmp_path / "sure",
+    )
+    n_unsure = n_valid = 0
+    for row in man.itertuples():
+        full = cv2.imread(str(full_dir / row.label), cv2.IMREAD_UNCHANGED)
+        sure = cv2.imread(str(out / row.label), cv2.IMREAD_UNCHANGED)
+        valid = full != tx.IGNORE
+        # bf16 logits: allow disagreement only within a hair of the threshold
+        clear = np.abs(conf[row.tile_id] - threshold) > 0.01
+        unsure = valid & (conf[row.tile_id] < threshold)
+        assert (sure[valid & ~unsure & clear] == full[valid & ~unsure & clear]).all()
+        assert (sure[unsure & clear] == tx.IGNORE).all() and (sure[~valid] == tx.IGNORE).all()
+        n_unsure += int(((sure == tx.IGNORE) & valid).sum())
+        n_valid += int(valid.sum())
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["low_confidence_fraction"] == pytest.approx(n_unsure / n_valid)
+    assert 0.3 < summary["low_confidence_fraction"] < 0.7  # the median splits the overlap
+    assert json.loads((full_dir / "summary.json").read_text())["low_confidence_fraction"] == 0
+    with pytest.raises(ConfigError, match="min_confidence"):
+        align.main({"min_confidence": 1.0}, site / "flights/day_pairs", teacher, tmp_path / "x")
 
 
 def test_student_day_night_and_confusion(site, stages, tmp_path):
