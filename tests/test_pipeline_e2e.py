@@ -121,6 +121,18 @@ def test_outputs_exist_and_are_sane(pipeline):
         m = json.loads((d / "seg" / model / "metrics.json").read_text())
         key = "heldout" if model == "teacher" else "night"
         assert 0.0 < m[key]["mean"]["iou"] <= 1.0
+    # the student's supervision scored against truth: pooled over the twin's flights only
+    aligned = json.loads((d / "seg" / "aligned" / "summary.json").read_text())
+    assert aligned["pseudo_labels"][f"{REAL}_day_pairs"]["vs_truth_miou"] is None
+    per_flight = [
+        json.loads((d / "seg" / "aligned" / k / "summary.json").read_text())
+        for k in aligned["pseudo_labels"]
+    ]
+    pixels = sum(int(np.sum(f["pseudo_label_confusion"])) for f in per_flight)
+    assert aligned["pseudo_label_vs_truth"]["pixels"] == pixels > 0
+    assert m["pseudo_labels"] == aligned["pseudo_label_vs_truth"]  # m: the student's metrics
+    miou = metrics["segmentation"]["pseudo_labels"]["miou"]
+    assert miou == aligned["pseudo_label_vs_truth"]["mean"]["iou"] and 0 < miou <= 1
     conf = json.loads((d / "seg" / "student" / "confusion" / "confusion.json").read_text())
     np.testing.assert_allclose(np.asarray(conf["matrix"]).sum(1), 1.0, atol=1e-6)
     for t in (d / "timings").glob("*.json"):

@@ -50,7 +50,7 @@ def main() -> None:
         for label in sorted(p.name for p in out.iterdir() if (p / "summary.json").exists()):
             s = yaml.safe_load((out / label / "summary.json").read_text())  # JSON is YAML
             pl = s["pseudo_label_vs_truth"]
-            pooled += np.asarray(pl["confusion"], np.int64)
+            pooled += np.asarray(s["pseudo_label_confusion"], np.int64)
             unsure.append(s["low_confidence_fraction"])
             rows.append((t, label, s["low_confidence_fraction"], pl))
         rows.append((t, "pooled", float(np.mean(unsure)), metrics.scores(pooled)))

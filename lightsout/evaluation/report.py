@@ -445,7 +445,8 @@ def main(
     Args:
         conf: overrides of ``default_conf``.
         sites: site name -> ``SiteResult``.
-        segmentation: name (``teacher``, ``student_day``, ``student_night``) -> metrics dict with
+        segmentation: name (``teacher``, ``student_day``, ``student_night``, ``pseudo_labels``: the
+            teacher's labels of the aligned day pairs, which the student learns from) -> metrics dict with
             ``per_class`` {class: {precision, recall, f1, iou}} and ``mean`` {...} (values in [0, 1]).
         extras: free-form sections (``map``, ``tracking``, ``timings``, ...) -> dict, reported as tables
             and merged into metrics.json.
@@ -659,6 +660,10 @@ def main(
             rows.append(row)
         lines += [
             "## Segmentation (IoU %, against the twin's true labels)",
+            "",
+            "teacher: the held-out day pairs' RGB; student_day / student_night: the thermal "
+            "student on the aligned day pairs / the night flights; pseudo_labels (where present): "
+            "the teacher's labels of the aligned day pairs, what the student learned from.",
             "",
             _fmt_table(pd.DataFrame(rows), 1),
             "",

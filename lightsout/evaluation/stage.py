@@ -100,10 +100,16 @@ def evaluate_pipeline(
         ("teacher", "seg/teacher/metrics.json"),
         ("student_day", "seg/student/metrics.json"),
         ("student_night", "seg/student/metrics.json"),
+        ("pseudo_labels", "seg/student/metrics.json"),
     ):
         p = _need(root / rel, root)
         m = json.loads(p.read_text())
-        key = {"teacher": "heldout", "student_day": "day", "student_night": "night"}[name]
+        key = {
+            "teacher": "heldout",
+            "student_day": "day",
+            "student_night": "night",
+            "pseudo_labels": "pseudo_labels",
+        }[name]
         if key in m:
             seg[name] = m[key]
     extras: dict = {}

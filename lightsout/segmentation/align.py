@@ -539,6 +539,7 @@ def main(
         # how good the teacher's pseudo-labels are (the pixels they keep), where the flight has
         # true thermal labels
         "pseudo_label_vs_truth": metrics.scores(cm_pseudo) if cm_pseudo.sum() else None,
+        "pseudo_label_confusion": cm_pseudo.tolist(),  # truth x pseudo-label counts, class ids
     }
     (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
     if problems:

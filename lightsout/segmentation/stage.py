@@ -24,10 +24,12 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from .. import taxonomy as tx
 from ..config import jsonable
 from ..flight import has_truth_layer
 from ..recording import record_training
 from . import align, evaluate, train
+from . import metrics as seg_metrics
 from .recording import record_alignment
 
 logger = logging.getLogger(__name__)
@@ -100,6 +102,10 @@ def train_and_evaluate(
                 overwrite=True,
             )
             metrics["day"] = json.loads((Path(d) / "metrics.json").read_text())
+            # what the student learned from: the teacher's labels of the same frames vs truth
+            pooled = _read_pseudo_label_scores(data_dir)
+            if pooled is not None:
+                metrics["pseudo_labels"] = pooled
         else:
             metrics["day_skipped"] = "no aligned frame has true thermal labels (real flights only)"
             logger.warning("day: %s", metrics["day_skipped"])
@@ -131,6 +137,12 @@ def train_and_evaluate(
             k: v["mean"] for k, v in metrics.items() if isinstance(v, dict) and "mean" in v
         },
     }
+
+
+def _read_pseudo_label_scores(data_dir: str | Path) -> dict | None:
+    """The merged aligned set's pooled pseudo-label scores against truth (``align_flights``)."""
+    p = Path(data_dir) / "summary.json"
+    return json.loads(p.read_text()).get("pseudo_label_vs_truth") if p.exists() else None
 
 
 def _manifest_has(data_dir: str | Path, column: str) -> bool:
@@ -254,6 +266,7 @@ def align_flights(
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     parts, summaries, labels_by_flight = [], {}, {}
+    cm_pseudo = np.zeros((tx.NUM_CLASSES, tx.NUM_CLASSES), np.int64)  # truth x pseudo, pooled
     for f in flights:
         label = _flight_label(Path(f))
         d = Path(
@@ -271,6 +284,7 @@ def align_flights(
         }
         flight_summary = json.loads((d / "summary.json").read_text())
         pl = flight_summary["pseudo_label_vs_truth"]
+        cm_pseudo += np.asarray(flight_summary["pseudo_label_confusion"], np.int64)
         labels_by_flight[label] = {
             "low_confidence_fraction": flight_summary["low_confidence_fraction"],
             "vs_truth_miou": None if pl is None else pl["mean"]["iou"],
@@ -281,7 +295,15 @@ def align_flights(
     record_alignment(tmp / "align.rrd", {k: tmp / k for k in labels}, labels)
     (tmp / "summary.json").write_text(
         json.dumps(
-            {"flights": flights, "homography_fit": summaries, "pseudo_labels": labels_by_flight},
+            {
+                "flights": flights,
+                "homography_fit": summaries,
+                "pseudo_labels": labels_by_flight,
+                # pooled over the flights with true thermal labels (the twin's); null otherwise
+                "pseudo_label_vs_truth": (
+                    seg_metrics.scores(cm_pseudo) if cm_pseudo.sum() else None
+                ),
+            },
             indent=1,
         )
         + "\n"
