@@ -22,6 +22,8 @@ teacher:
   # the same compute) and labels frames at their own size (docs/segmentation.md, session 15)
   conf: {epochs: 12, samples_per_epoch: 1000, model: {input_size: 128, input_scale: 0.5}}
 align:
+  # e.g. {min_confidence: 0.7}: blank the pixels the teacher is unsure of (off: measured in session 19,
+  # it lifts the pseudo-labels from 57.6 to 66.7% mIoU but not the student; docs/segmentation.md)
   conf: {}
   correspondences: {}  # site -> pairs CSV, overriding data/sites/<site>/correspondences.csv
 student:

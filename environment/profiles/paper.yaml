@@ -21,6 +21,8 @@ teacher:
   preset: paper
   conf: {device: auto}
 align:
+  # e.g. {min_confidence: 0.7}: blank the pixels the teacher is unsure of (off: measured in session 19,
+  # it lifts the pseudo-labels from 57.6 to 66.7% mIoU but not the student; docs/segmentation.md)
   conf: {}
   correspondences: {}  # site -> pairs CSV, overriding data/sites/<site>/correspondences.csv
 student:
