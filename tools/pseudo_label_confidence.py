@@ -15,13 +15,14 @@ can be trained and scored on it as the stage does::
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from lightsout import setup_logging
-from lightsout.segmentation import metrics, stage
+from lightsout.segmentation import stage
 
 
 def main() -> None:
@@ -45,18 +46,18 @@ def main() -> None:
         conf = {**params["align"].get("conf", {}), "min_confidence": t}
         out = root / "seg" / "aligned"
         stage.align_flights(conf, flights, teacher, out, params["align"].get("correspondences"))
-        pooled = np.zeros((8, 8), np.int64)
-        unsure = []
         for label in sorted(p.name for p in out.iterdir() if (p / "summary.json").exists()):
-            s = yaml.safe_load((out / label / "summary.json").read_text())  # JSON is YAML
-            pl = s["pseudo_label_vs_truth"]
-            pooled += np.asarray(s["pseudo_label_confusion"], np.int64)
-            unsure.append(s["low_confidence_fraction"])
-            rows.append((t, label, s["low_confidence_fraction"], pl))
-        rows.append((t, "pooled", float(np.mean(unsure)), metrics.scores(pooled)))
+            s = json.loads((out / label / "summary.json").read_text())
+            rows.append((t, label, s["low_confidence_fraction"], s["pseudo_label_vs_truth"]))
+        merged = json.loads((out / "summary.json").read_text())  # pooled by align_flights
+        unsure = [f["low_confidence_fraction"] for f in merged["pseudo_labels"].values()]
+        rows.append((t, "pooled", float(np.mean(unsure)), merged["pseudo_label_vs_truth"]))
     print("min_confidence  flight        unlabelled  mIoU vs truth  pixel acc.  per class IoU")
     print("(unlabelled: the share of the overlap below min_confidence; pooled: the flights' mean)")
     for t, label, unsure, pl in rows:
+        if pl is None:  # a real flight: no true labels to score against
+            print(f"{t:<15g} {label:<13s} {100 * unsure:9.1f}%  (no true labels)")
+            continue
         per = {
             c: None if v["iou"] is None else round(100 * v["iou"], 1)
             for c, v in pl["per_class"].items()

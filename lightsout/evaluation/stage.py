@@ -96,20 +96,14 @@ def evaluate_pipeline(
             est, flight, smap, labels if labels.exists() else None, ablations
         )
     seg = {}
-    for name, rel in (
-        ("teacher", "seg/teacher/metrics.json"),
-        ("student_day", "seg/student/metrics.json"),
-        ("student_night", "seg/student/metrics.json"),
-        ("pseudo_labels", "seg/student/metrics.json"),
+    for name, rel, key in (  # report name, the stage's metrics file, the entry in it
+        ("teacher", "seg/teacher/metrics.json", "heldout"),
+        ("student_day", "seg/student/metrics.json", "day"),
+        ("student_night", "seg/student/metrics.json", "night"),
+        ("pseudo_labels", "seg/student/metrics.json", "pseudo_labels"),
     ):
         p = _need(root / rel, root)
         m = json.loads(p.read_text())
-        key = {
-            "teacher": "heldout",
-            "student_day": "day",
-            "student_night": "night",
-            "pseudo_labels": "pseudo_labels",
-        }[name]
         if key in m:
             seg[name] = m[key]
     extras: dict = {}

@@ -412,9 +412,8 @@ def mapping_options(conf: dict):
     popt.mapper.abs_pose_min_num_inliers = int(conf["abs_pose_min_num_inliers"])
     popt.ba_refine_focal_length = bool(conf["refine_intrinsics"])
     popt.ba_refine_extra_params = bool(conf["refine_intrinsics"])
-    popt.use_robust_loss_on_prior_position = (
-        True  # an RTK float or a multipath jump stays an outlier
-    )
+    # with priors on: an RTK float or a multipath jump stays an outlier
+    popt.use_robust_loss_on_prior_position = True
     return popt
 
 
