@@ -221,6 +221,7 @@ def test_recordings_read_back(pipeline):
             "/world/trajectory/fused/position",
             "/world/trajectory/closed_loop/position",
             "/world/trajectory/closed_loop/search",
+            "/world/trajectory/closed_loop_smoothed",
         ],
     }
     for rrd, prefixes in expected.items():

@@ -44,7 +44,7 @@ def main() -> None:
         popt = R.mapping_options(conf)
         priors = R.write_position_priors(db, images, conf["prior_position_std_m"], popt)
         tick = time.perf_counter()
-        rec = R._incremental(db, images, run / "sfm", popt, conf)
+        rec = R.incremental_mapping(db, images, run / "sfm", popt, conf)
         seconds = time.perf_counter() - tick
         R.georeference_reconstruction(rec, images, conf)
         (run / "sparse").mkdir()

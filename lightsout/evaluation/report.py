@@ -126,6 +126,7 @@ TRACK_LABELS = {
     "fused": "fused (filter over the open-loop fixes)",
     "closed_loop": "closed loop (filter; search centred on it)",
     "closed_loop_fixes": "closed-loop fixes",
+    "closed_loop_smoothed": "closed loop smoothed after the flight (RTS; not known in flight)",
 }
 #: Headline metrics of a track: column of comparison.csv -> row label.
 TRACK_METRICS = {
@@ -175,7 +176,10 @@ def tracking_section(
         "at a frame counts in `coverage`, not in the errors). *drift only*: the onboard VIO-like "
         "prior; *fixes only*: the localiser's single-frame fixes, each searched about the prior "
         "(the paper); *fused*: the Kalman filter over those fixes; *closed loop*: every search "
-        "centred on the filter's prediction and sized by its covariance (`docs/tracking.md`).",
+        "centred on the filter's prediction and sized by its covariance; *smoothed after the "
+        "flight*: the closed loop's filter run smoothed backwards (Rauch-Tung-Striebel), so that "
+        "each frame also uses the later fixes: a post-flight trajectory, not what the aircraft "
+        "knew in flight (`docs/tracking.md`).",
         "",
     ]
     summary = []

@@ -364,7 +364,7 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
         if conf["pose_source"] == "priors":
             rec = _triangulate_known_poses(db, images, work / "sfm", popt, conf)
         else:
-            rec = _incremental(db, images, work / "sfm", popt, conf)
+            rec = incremental_mapping(db, images, work / "sfm", popt, conf)
         lap("map")
         if conf["pose_source"] == "priors":
             report = georeference_reconstruction(rec, images, conf, identity=True)
@@ -478,7 +478,13 @@ def write_position_priors(db: Path, images: ImageSet, std_by_source: dict, popt)
     return {"num_images": n, "std_m": used}
 
 
-def _incremental(db: Path, images: ImageSet, out: Path, popt, conf: dict):
+def incremental_mapping(db: Path, images: ImageSet, out: Path, popt, conf: dict):
+    """pycolmap's incremental mapping over the matched database ``db``; its largest model.
+
+    ``popt`` comes from :func:`mapping_options` (with :func:`write_position_priors` applied where
+    the flight has positions). Raises ``ReconstructionError`` when no model, or too few images
+    (``conf["min_registered_fraction"]``), registered.
+    """
     import pycolmap
 
     models = pycolmap.incremental_mapping(db, images.image_dir, out, popt)

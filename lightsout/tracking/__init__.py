@@ -4,6 +4,8 @@
   and recommended search region (``predict(increment) -> (centre, radius)``, ``update(fix)``);
 * ``fuse``: the batch ``fuse(fixes, prior, conf)`` over a flight and the ``consistency`` check;
 * ``metrics``: drift-only / fixes-only / fused error tables;
+* ``smooth``: ``rts_smooth(filter.steps)``, the Rauch-Tung-Striebel pass over a recorded filter run
+  (after the flight: each frame also uses the later fixes);
 * ``closed_loop``: ``run_closed_loop(localizer, frames, prior, conf)``, every frame's semantic search
   centred on the filter's prediction with a radius from its covariance (and ``open_loop``);
 * ``yaw``: ``yaw_search(localizer, frame)``, yaw searched jointly with translation, and

@@ -23,7 +23,8 @@ by ``dead_reckoning_inflation`` per frame in dead reckoning), the status goes ``
 ``radius_max_m``. The first frame is searched around the first prior position with the filter's
 initial radius (``radius_k * init_sigma_m``, clipped).
 
-``run_closed_loop`` returns one row per frame: the filter's ``FUSED_COLUMNS`` plus the fix the
+``run_closed_loop`` returns one row per frame: the filter's ``FUSED_COLUMNS`` (among them the
+track smoothed after the flight, ``smooth_*``: ``lightsout.tracking.smooth``) plus the fix the
 search produced (``fix_x_m, fix_y_m, fix_cov_*``, ``fix_reason``, ``loss``, ``yaw_deg`` of the
 yaw search or 0, ``localize_ms``). ``fixes_table`` turns it back into a fixes table
 (``FIX_COLUMNS``) for ``compare_tracks``.
@@ -48,6 +49,7 @@ from ..localization.search import FrameInput, FrameResult, Localizer
 from .filter import Fix, FixFusionFilter
 from .filter import default_conf as filter_default_conf
 from .fuse import FIX_COLUMNS, FUSED_COLUMNS, check_prior
+from .smooth import smoothed_columns
 from .yaw import default_conf as yaw_default_conf
 from .yaw import yaw_search
 
@@ -116,7 +118,7 @@ def run_closed_loop(
         raise ValueError(f"closed loop: frames and prior out of step, e.g. {mismatch[:3]}")
     pxy = prior[["x_m", "y_m"]].to_numpy(float)
     t = prior.time_s.to_numpy(float)
-    filt = FixFusionFilter(c["filter"])
+    filt = FixFusionFilter(c["filter"], record=True)
     filt.initialise(pxy[0])
     rows = []
     for k in range(n):
@@ -148,7 +150,7 @@ def run_closed_loop(
             out.decision,
             out.status,
         )
-    df = pd.DataFrame(rows, columns=CLOSED_LOOP_COLUMNS)
+    df = pd.DataFrame(rows).assign(**smoothed_columns(filt.steps))[CLOSED_LOOP_COLUMNS]
     df.attrs["counts"] = dict(filt.counts)
     df.attrs["conf"] = filt.conf
     logger.info(

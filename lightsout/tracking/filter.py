@@ -14,9 +14,9 @@ size:
 * the covariance it carries is exactly what the localiser needs to centre and size its search;
 * outliers are handled where they enter, by a chi-square test on the innovation, with the
   rejection counted and reported;
-* a factor graph (GTSAM) would add smoothing over a window, but it is not installable here and the
-  causal filter is what an onboard system runs; nothing in the contract below prevents an offline
-  smoother later.
+* the causal filter is what an onboard system runs; after the flight, the Rauch-Tung-Striebel pass
+  of ``lightsout.tracking.smooth`` over a recorded run (``record=True``) gives every frame the
+  later fixes too (a factor graph such as GTSAM would do the same, but is not installable here).
 
 State and models
 ----------------
@@ -224,6 +224,28 @@ class Fix:
         return cls(str(row["frame_id"]), str(row["status"]), xy, cov)
 
 
+@dataclass
+class FilterStep:
+    """One frame of a recording filter (``FixFusionFilter(record=True)``), for the smoother.
+
+    Attributes:
+        F: (n, n) the transition (Jacobian) of the prediction into this frame; None for the frame
+            ``initialise`` started (a segment's first frame).
+        x_pred, P_pred: the prediction into this frame (the initial state on a first frame), with
+            any dead-reckoning inflation applied.
+        x, P: the state after this frame's update (the prediction when it had none).
+        reset: the update re-initialised the filter (decision ``reacquired``): the state no longer
+            follows from the prediction, so a smoother must not carry it back past this frame.
+    """
+
+    F: np.ndarray | None
+    x_pred: np.ndarray
+    P_pred: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    reset: bool = False
+
+
 @dataclass(frozen=True)
 class UpdateOutcome:
     """What ``FixFusionFilter.update`` did with a fix.
@@ -255,10 +277,15 @@ class FixFusionFilter:
 
     Args:
         conf: overrides of ``default_conf`` (unknown keys raise ``ConfigError``).
+        record: keep every frame's prediction, transition and update in ``steps``
+            (``FilterStep``), which ``lightsout.tracking.smooth.rts_smooth`` smooths after the
+            flight.
     """
 
-    def __init__(self, conf: Mapping[str, Any] | None = None):
+    def __init__(self, conf: Mapping[str, Any] | None = None, record: bool = False):
         self.conf = merge_conf(default_conf, conf, "tracking.filter")
+        self.record = bool(record)
+        self.steps: list[FilterStep] = []
         c = self.conf
         if c["radius_min_m"] <= 0 or c["radius_max_m"] < c["radius_min_m"]:
             raise ValueError(
@@ -310,6 +337,9 @@ class FixFusionFilter:
         self._rejected = []
         self._held = []
         self._anchored = False
+        if self.record:
+            self.steps.append(FilterStep(None, self.x.copy(), self.P.copy(), self.x.copy(),
+                                         self.P.copy()))  # fmt: skip
 
     def _require_init(self) -> None:
         if self.x is None or self.P is None:
@@ -418,6 +448,9 @@ class FixFusionFilter:
             # skipped (ambiguous, low evidence) or missing say nothing about it
             self.P[:2, :2] *= c["dead_reckoning_inflation"]
         self.P = 0.5 * (self.P + self.P.T)
+        if self.record:
+            self.steps.append(FilterStep(F, self.x.copy(), self.P.copy(), self.x.copy(),
+                                         self.P.copy()))  # fmt: skip
         return self.position, self.search_radius()
 
     # ---------------------------------------------------------------- update
@@ -539,4 +572,8 @@ class FixFusionFilter:
                 self._held = []
                 self._anchored = True
         self.counts[decision] += 1
+        if self.record and self.steps:
+            step = self.steps[-1]
+            step.x, step.P = self.x.copy(), self.P.copy()
+            step.reset = step.reset or decision == "reacquired"
         return UpdateOutcome(decision, self.status, nis)

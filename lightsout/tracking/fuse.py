@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from .filter import FIX_STATUSES, Fix, FixFusionFilter, chi2_2dof_quantile
+from .smooth import SMOOTH_COLUMNS, smoothed_columns
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +51,7 @@ FUSED_COLUMNS = [
     "scale_err",
     "drift_rate_x",
     "drift_rate_y",
+    *SMOOTH_COLUMNS,  # the same run smoothed after the flight (lightsout.tracking.smooth)
 ]
 
 
@@ -136,7 +138,8 @@ def fuse(
     Returns:
         One row per prior frame with ``FUSED_COLUMNS``: the posterior position and covariance, the
         prediction (= search centre) and recommended search radius, what was done with the fix and
-        the track status. ``attrs["counts"]`` holds the decision counts.
+        the track status, and the track smoothed after the flight (``smooth_*``, the RTS pass
+        over this run). ``attrs["counts"]`` holds the decision counts.
 
     Raises:
         FixTableError: bad tables, or fixes for frames that the prior does not have.
@@ -146,7 +149,7 @@ def fuse(
     unknown = sorted(set(fixes.frame_id) - set(prior.frame_id))
     if unknown:
         raise FixTableError(f"fixes: {len(unknown)} frame_id not in the prior, e.g. {unknown[:5]}")
-    filt = FixFusionFilter(conf)
+    filt = FixFusionFilter(conf, record=True)
     by_frame = {r["frame_id"]: r for r in fixes.to_dict("records")}
     pxy = prior[["x_m", "y_m"]].to_numpy(float)
     t = prior.time_s.to_numpy(float)
@@ -182,7 +185,7 @@ def fuse(
                 **filt.bias_state(),
             }
         )
-    df = pd.DataFrame(rows, columns=FUSED_COLUMNS)
+    df = pd.DataFrame(rows).assign(**smoothed_columns(filt.steps))[FUSED_COLUMNS]
     df.attrs["counts"] = dict(filt.counts)
     df.attrs["conf"] = filt.conf
     logger.info(

@@ -6,12 +6,15 @@ and the flight (``frames.csv`` = drifting prior, and ``truth/poses.csv`` when pr
 ``fuse`` and writes, all or nothing::
 
     out_dir/fused.csv          one row per frame (FUSED_COLUMNS)
-    out_dir/comparison.csv     drift_only / fixes_only / fused (and closed_loop, closed_loop_fixes)
-                               metrics (only with truth)
+    out_dir/comparison.csv     drift_only / fixes_only / fused / fused_smoothed (and closed_loop,
+                               closed_loop_fixes, closed_loop_smoothed) metrics (only with truth);
+                               ``*_smoothed``: the filter's run smoothed after the flight
+                               (``lightsout.tracking.smooth``), not what the aircraft knew in flight
     out_dir/metrics.json       resolved conf, decision counts, consistency verdict, comparison
     out_dir/trajectory.png     top-down plot (conf ``plot``)
     out_dir/track.rrd          rerun recording of the fused track (conf ``write_rrd``), and of the
-                               closed loop's when it ran (``world/trajectory/{fused,closed_loop}``)
+                               closed loop's when it ran (``world/trajectory/{fused,closed_loop}``,
+                               and static ``world/trajectory/closed_loop_smoothed``)
 
 With ``closed_loop.enabled`` (needs ``map_dir``) it also localises the flight in closed loop
 (``lightsout.tracking.closed_loop``: every search centred on the filter's prediction, radius from
@@ -50,6 +53,7 @@ from . import closed_loop as cl
 from .filter import default_conf as filter_default_conf
 from .fuse import check_fixes, consistency, fuse
 from .metrics import compare_tracks, error_summary, position_errors
+from .smooth import smoothed_track
 
 logger = logging.getLogger(__name__)
 
@@ -137,6 +141,9 @@ def main(
     comparison = None
     if truth is not None:
         comparison = compare_tracks(prior, fixes, fused, truth, conf["threshold_m"])
+        smoothed = {"track": "fused_smoothed", **error_summary(
+            position_errors(smoothed_track(fused), truth), len(truth), conf["threshold_m"])}  # fmt: skip
+        comparison = pd.concat([comparison, pd.DataFrame([smoothed])], ignore_index=True)
         metrics["comparison"] = comparison.to_dict("records")
     metrics["consistency"] = consistency(fused, truth, prob=conf["consistency_prob"])
     closed = yaw_summary = yaw_frames = None
@@ -163,6 +170,8 @@ def main(
                                                          conf["threshold_m"])},
                 {"track": "closed_loop_fixes", **error_summary(position_errors(
                     _finite(cl.fixes_table(closed)), truth), n, conf["threshold_m"])},
+                {"track": "closed_loop_smoothed", **error_summary(position_errors(
+                    smoothed_track(closed), truth), n, conf["threshold_m"])},
             ]  # fmt: skip
             comparison = pd.concat([comparison, pd.DataFrame(rows)], ignore_index=True)
             metrics["comparison"] = comparison.to_dict("records")
@@ -200,7 +209,7 @@ def main(
             )
     if conf["write_rrd"]:
         from ..recording import open_recording
-        from .plots import CLOSED_LOOP_ENTITY, log_fused_track
+        from .plots import CLOSED_LOOP_ENTITY, log_fused_track, log_smoothed_track
 
         # the shared layout: class table at "/", "world" = site ENU (x east, y north, z up)
         rec = open_recording(f"lightsout-tracking-{flight.name}", tmp / "track.rrd")
@@ -215,6 +224,7 @@ def main(
                 search_square=True,
                 line_colour=(0, 190, 110),
             )
+            log_smoothed_track(rec, closed, z[: len(closed)])
         rec.flush()
         rec.disconnect()
     if out_dir.exists():

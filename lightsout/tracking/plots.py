@@ -133,6 +133,8 @@ def plot_trajectory(
 #: Rerun entity of the batch-fused track and of the closed loop's track.
 FUSED_ENTITY = "world/trajectory/fused"
 CLOSED_LOOP_ENTITY = "world/trajectory/closed_loop"
+#: The closed loop smoothed after the flight (static: it exists only once the flight is over).
+SMOOTHED_ENTITY = "world/trajectory/closed_loop_smoothed"
 
 _DECISION_RGB = {
     "accepted": (44, 160, 44),
@@ -224,3 +226,27 @@ def log_fused_track(
                     labels=[f"{r.fix_status}: {r.decision}"],
                 ),
             )
+
+
+def log_smoothed_track(
+    rec,
+    track: pd.DataFrame,
+    z_m: np.ndarray | float = 0.0,
+    entity: str = SMOOTHED_ENTITY,
+    line_colour: tuple[int, int, int] = (170, 60, 220),
+) -> None:
+    """Log a track's after-flight smoothed positions (``smooth_x_m, smooth_y_m``) as one static
+    line strip, with each frame's position as a point labelled by its frame id."""
+    import rerun as rr
+
+    n = len(track)
+    z = np.broadcast_to(np.asarray(z_m, float), (n,))
+    xyz = np.stack([track.smooth_x_m.to_numpy(float), track.smooth_y_m.to_numpy(float), z], -1)
+    rec.log(entity, rr.LineStrips3D([xyz], colors=[line_colour]), static=True)
+    rec.log(
+        f"{entity}/positions",
+        rr.Points3D(
+            xyz, colors=[line_colour], radii=[0.5], labels=track.frame_id.astype(str).tolist()
+        ),
+        static=True,
+    )

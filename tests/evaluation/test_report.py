@@ -147,7 +147,9 @@ def test_read_tracking_reads_the_track_stage_back(tmp_path):
     tr = read_tracking(out, root)
     ref = pd.read_csv(out / "comparison.csv")
     assert (
-        tr.comparison.track.tolist() == ref.track.tolist() == ["drift_only", "fixes_only", "fused"]
+        tr.comparison.track.tolist()
+        == ref.track.tolist()
+        == ["drift_only", "fixes_only", "fused", "fused_smoothed"]
     )
     np.testing.assert_allclose(tr.comparison.rmse_2d_m, ref.rmse_2d_m, atol=1e-4)
     assert tr.yaw_study is None and tr.closed_loop is None

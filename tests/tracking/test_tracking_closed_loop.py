@@ -221,6 +221,13 @@ def test_stage_runs_the_closed_loop_and_the_yaw_study(world, tmp_path):
     assert rows["closed_loop"]["rmse_2d_m"] < 1.0 < rows["drift_only"]["rmse_2d_m"]
     assert rows["closed_loop_fixes"]["coverage"] == 1.0
     assert m["closed_loop"]["search_radius_m"]["max"] <= 80.0
+    # the after-flight smoothing of the closed loop, scored from the written columns
+    cl_csv = pd.read_csv(out / "closed_loop.csv")
+    e = np.hypot(cl_csv.smooth_x_m - truth[:, 0], cl_csv.smooth_y_m - truth[:, 1])
+    assert rows["closed_loop_smoothed"]["rmse_2d_m"] == pytest.approx(
+        np.sqrt(np.mean(e**2)), abs=1e-5
+    )
+    assert rows["closed_loop_smoothed"]["rmse_2d_m"] < 1.0
     ys = pd.read_csv(out / "yaw_study.csv")
     assert sorted(ys.search) == ["translation", "yaw"] and (ys.n_frames == 1).all()
     # the recording holds the closed-loop track next to the fused one, at stable paths
@@ -236,3 +243,6 @@ def test_stage_runs_the_closed_loop_and_the_yaw_study(world, tmp_path):
             assert "LineStrips3D:strips" in ents.get(f"{e}/{child}", set()), (e, child)
     assert "Points3D:positions" in ents.get("/world/trajectory/closed_loop/fixes", set())
     assert "/world/trajectory/fused/fixes" not in ents  # the batch fusion searched nothing
+    smoothed = "/world/trajectory/closed_loop_smoothed"
+    assert "LineStrips3D:strips" in ents.get(smoothed, set())
+    assert "Points3D:positions" in ents.get(f"{smoothed}/positions", set())
