@@ -12,7 +12,8 @@ Config keys: ``encoder`` (one of ``nets.ENCODERS``: ``mit_b0`` ... ``mit_b5``, `
 student), ``num_classes``, ``input_size`` (the training crop's side as the network sees it, in
 pixels), ``input_scale`` (0 < s <= 1: the network runs on images resampled by ``s`` and returns
 logits at their own size, so a training crop covers ``input_size / s`` pixels of a tile; 1 = native
-resolution), ``encoder_weights_path``
+resolution), ``aspp_rates`` (the ASPP's three dilations, default DeepLab's 12/24/36; ``auto``:
+scaled to the training crop's feature map, ``nets.aspp_rates_for``), ``encoder_weights_path``
 (a local ``.pth``/``.safetensors`` state dict of ImageNet weights for the encoder, in the
 torchvision layout for MobileNetV2/ResNet-18 or the SegFormer layout for MiT; null = train from
 scratch). Nothing here can reach a network: there is no hub to ask.
@@ -31,7 +32,7 @@ import torch
 
 from .. import taxonomy as tx
 from ..config import merge_conf
-from .nets import DeepLabV3Plus
+from .nets import DeepLabV3Plus, aspp_rates_for
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ default_conf = {
     "num_classes": tx.NUM_CLASSES,
     "input_size": 512,
     "input_scale": 1.0,
+    "aspp_rates": [12, 24, 36],
     "encoder_weights_path": None,
 }
 
@@ -79,8 +81,17 @@ def build_model(conf: dict, quiet: bool = False) -> torch.nn.Module:
         raise ValueError(
             f"model.in_channels must be 1 (thermal) or 3 (RGB), got {conf['in_channels']}"
         )
+    rates = conf["aspp_rates"]
+    if rates == "auto":
+        rates = aspp_rates_for(conf["encoder"], int(conf["input_size"]))
+    elif not isinstance(rates, (list, tuple)):
+        raise ValueError(f"model.aspp_rates must be 'auto' or a list of dilations, got {rates!r}")
     model = DeepLabV3Plus(
-        conf["encoder"], conf["in_channels"], conf["num_classes"], float(conf["input_scale"])
+        conf["encoder"],
+        conf["in_channels"],
+        conf["num_classes"],
+        float(conf["input_scale"]),
+        tuple(rates),
     )
     path = conf["encoder_weights_path"]
     if path:

@@ -5,8 +5,8 @@ with them a CUDA build of torch (5.5 GB on disk). Written here, the whole stack 
 build of torch, and a user can read the network the paper trains in one file.
 
 - ``DeepLabV3Plus`` (Chen et al., ECCV 2018): an encoder's deepest features go through atrous
-  spatial pyramid pooling (ASPP: a 1x1 branch, three separable 3x3 branches at dilations 12/24/36,
-  image pooling) and a separable 3x3 convolution, are upsampled to the stride-4 features, joined with
+  spatial pyramid pooling (ASPP: a 1x1 branch, three separable 3x3 branches at dilations 12/24/36
+  or ``aspp_rates``, image pooling) and a separable 3x3 convolution, are upsampled to the stride-4 features, joined with
   a 48-channel projection of those, refined by another separable 3x3 convolution and classified
   per pixel; the logits are upsampled bilinearly to the input size.
 - Encoders, each returning ``(stride-4 features, deepest features)``:
@@ -356,6 +356,21 @@ class ASPP(nn.Module):
         return self.project(torch.cat([b(x) for b in self.branches] + [pooled], 1))
 
 
+def aspp_rates_for(encoder: str, input_size: int) -> tuple[int, int, int]:
+    """ASPP dilations for a network trained on ``input_size`` px crops (as the network sees them).
+
+    DeepLabV3 chose dilations 6/12/18 for 513 px crops at output stride 16, that is 33x33
+    features; these are the same fractions of this crop's feature map (``input_size`` over the
+    encoder's stride), rounded, at least 1 and increasing. 128 px at stride 16 (8x8 features): (1, 3, 4); 512 px MiT at stride 32: (3, 6, 9).
+    """
+    reduction = 32 if encoder in MIT_VARIANTS else 16
+    feat = max(1.0, input_size / reduction)
+    rates: list[int] = []
+    for r in (6, 12, 18):
+        rates.append(max(round(r * feat / 33), rates[-1] + 1 if rates else 1))
+    return tuple(rates)
+
+
 def check_input_scale(input_scale: float) -> float:
     """``input_scale`` as a float; raises ValueError outside (0, 1]."""
     if not 0.0 < input_scale <= 1.0:
@@ -374,13 +389,25 @@ class DeepLabV3Plus(nn.Module):
     antialiased), and its logits come back at ``H x W``. So a class map keeps the frame's size
     while each pixel of the network sees ``1 / s`` pixels of ground: more context for the same
     compute, at the cost of boundaries located to ``1 / s`` pixels. No weights depend on it.
+
+    ``aspp_rates``: the dilations of the ASPP's three separable branches (no weight shapes depend
+    on them). A tap further than the feature map reaches only padding: trained on crops whose
+    features are smaller than the rates, a branch learns its centre tap alone
+    (``aspp_rates_for``).
     """
 
     def __init__(
-        self, encoder: str, in_channels: int, classes: int, input_scale: float = 1.0
+        self,
+        encoder: str,
+        in_channels: int,
+        classes: int,
+        input_scale: float = 1.0,
+        aspp_rates: tuple[int, ...] = (12, 24, 36),
     ) -> None:
         super().__init__()
         self.input_scale = check_input_scale(input_scale)
+        if not aspp_rates or any(int(r) != r or r < 1 for r in aspp_rates):
+            raise ValueError(f"model.aspp_rates must be positive integers, got {aspp_rates}")
         if encoder in MIT_VARIANTS:
             self.encoder: nn.Module = MiTEncoder(in_channels, encoder)
         elif encoder == "mobilenet_v2":
@@ -393,7 +420,9 @@ class DeepLabV3Plus(nn.Module):
         self.reduction = self.encoder.reduction
         # the ASPP output is refined once at the encoder's stride and once after the join, at
         # stride 4 (one refinement at each scale costs a quarter of two at stride 4)
-        self.aspp = nn.Sequential(ASPP(deep_ch), separable(256, 256))
+        self.aspp = nn.Sequential(
+            ASPP(deep_ch, rates=tuple(int(r) for r in aspp_rates)), separable(256, 256)
+        )
         self.low_project = conv_bn_act(low_ch, 48, 1)
         self.refine = separable(256 + 48, 256)
         self.head = nn.Conv2d(256, classes, 1)  # the decoder keeps torch's default init

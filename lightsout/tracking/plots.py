@@ -9,6 +9,8 @@ Rerun entities (stable paths, static things logged once):
 * ``world/trajectory/closed_loop`` with the same children (``position``, ``covariance``,
   ``search``: the square the closed loop's localiser actually searched) and ``.../fixes``: the fix
   each of its searches returned, coloured by the filter's decision (when the stage ran it);
+* ``world/trajectory/closed_loop_smoothed`` (static): the closed loop smoothed after the flight
+  (``lightsout.tracking.smooth``), a line strip and ``.../positions`` labelled by frame id;
 * ``world/trajectory/prior`` and ``world/trajectory/truth`` (static, whole tracks) when given.
 
 Positions are logged in the site's ENU frame (x east, y north, z up); the caller sets
@@ -69,7 +71,8 @@ def plot_trajectory(
     n_sigma: float = 2.0,
     track_label: str = "fused",
 ) -> Path:
-    """Write a top-down PNG: truth, drift-only prior, fixes by decision, fused track and ellipses.
+    """Write a top-down PNG: truth, drift-only prior, fixes by decision, fused track and ellipses
+    (and the track smoothed after the flight, dashed, where ``fused`` has its columns).
 
     Args:
         path: output PNG (written to a temporary name, then renamed).
@@ -105,6 +108,9 @@ def plot_trajectory(
                     fx.x_m[m], fx.y_m[m], s=8, color=colour, label=f"fix {name} ({int(m.sum())})"
                 )
     ax.plot(fused.x_m, fused.y_m, "-", color="tab:blue", lw=1.5, label=track_label)
+    if {"smooth_x_m", "smooth_y_m"} <= set(fused.columns):
+        ax.plot(fused.smooth_x_m, fused.smooth_y_m, "--", color="tab:purple", lw=1,
+                label=f"{track_label}, smoothed after the flight")  # fmt: skip
     dr = fused.track_status == "dead_reckoning"
     if dr.any():
         ax.scatter(

@@ -116,6 +116,37 @@ class TestDeepLabV3Plus:
         with pytest.raises(ValueError, match="input_scale"):
             nets.DeepLabV3Plus("mobilenet_v2", 3, 8, input_scale=scale)
 
+    @staticmethod
+    def _dilated_tap_grads(rates, size: int) -> list[torch.Tensor]:
+        torch.manual_seed(5)
+        model = nets.DeepLabV3Plus("mobilenet_v2", 1, 8, aspp_rates=rates).train()
+        model(torch.randn(2, 1, size, size)).square().mean().backward()
+        convs = [m for m in model.aspp[0].modules() if isinstance(m, torch.nn.Conv2d)]
+        return [c.weight.grad for c in convs if c.dilation[0] > 1]
+
+    def test_dilations_beyond_the_training_map_train_only_the_centre_tap(self):
+        # a 128 px crop at stride 16 is an 8x8 feature map: at dilations 12/24/36 every tap but the
+        # centre falls on zero padding, so their gradients are exactly zero; at the rates
+        # aspp_rates_for gives that size, each kernel's off-centre taps learn
+        off_centre = torch.ones(3, 3, dtype=torch.bool)
+        off_centre[1, 1] = False
+        for g in self._dilated_tap_grads((12, 24, 36), 128):
+            assert g[:, :, off_centre].abs().max() == 0 and g[:, :, 1, 1].abs().max() > 0
+        rates = nets.aspp_rates_for("mobilenet_v2", 128)
+        assert rates == (1, 3, 4)
+        grads = self._dilated_tap_grads(rates, 128)
+        assert len(grads) == 2  # rate 1 is not dilated
+        for g in grads:
+            assert (g[:, :, off_centre].abs().amax(0).squeeze(0) > 0).all()
+
+    def test_aspp_rates_for_follow_deeplab_fractions(self):
+        # DeepLabV3: 6/12/18 for 33x33 features (its 513 px crops at stride 16)
+        assert nets.aspp_rates_for("mobilenet_v2", 33 * 16) == (6, 12, 18)
+        assert nets.aspp_rates_for("mit_b5", 512) == (3, 6, 9)  # stride 32: 16x16
+        assert nets.aspp_rates_for("resnet18", 32) == (1, 2, 3)  # increasing, at least 1
+        with pytest.raises(ValueError, match="aspp_rates"):
+            nets.DeepLabV3Plus("mobilenet_v2", 3, 8, aspp_rates=(0, 2, 3))
+
     def test_unknown_encoder_is_refused_by_name(self):
         with pytest.raises(ValueError, match="unknown encoder 'vgg16'"):
             nets.DeepLabV3Plus("vgg16", 3, 8)

@@ -110,6 +110,21 @@ class TestTrain:
         lab = cv2.imread(str(out / "labels/000000.png"), cv2.IMREAD_UNCHANGED)
         assert lab.shape == (96, 128)
 
+    def test_aspp_rates_auto_is_kept_in_the_checkpoint(self, data, tmp_path):
+        from lightsout.segmentation.nets import aspp_rates_for
+
+        _, _, agg = data
+        conf = dict(
+            TINY, model=dict(TINY["model"], aspp_rates="auto"), epochs=1, samples_per_epoch=4
+        )
+        model, ck = models.load_checkpoint(train.main(conf, agg, tmp_path / "run"))
+        dil = [m.dilation[0] for m in model.aspp[0].branches.modules()
+               if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3)]  # fmt: skip
+        assert ck["model"]["aspp_rates"] == "auto"
+        assert tuple(dil) == aspp_rates_for(TINY["model"]["encoder"], TINY["model"]["input_size"])
+        with pytest.raises(ValueError, match="aspp_rates"):
+            models.build_model(dict(TINY["model"], aspp_rates="wide"), quiet=True)
+
     def test_resume_matches_straight_run(self, data, tmp_path):
         _, _, agg = data
         conf = dict(TINY, epochs=1, samples_per_epoch=4)
