@@ -9,8 +9,12 @@ evaluate``): as trained, and with every dilated ASPP kernel cut to its centre ta
 saw). Example, after ``dvc repro student`` (docs/segmentation.md, "The ASPP's dilated taps")::
 
     python tools/aspp_context.py data/seg/student/train/best.pt \\
-        --data data/seg/aligned --reference truth \\
-        --data data/sites/{pier,vic,city,west}/flights/night --crop-size 512
+        --data data/seg/aligned --reference truth --data data/sites/{pier,vic,city,west}/flights/night
+    python tools/aspp_context.py data/seg/teacher/train/best.pt --split val \\
+        --data data/seg/dataset --data data/sites/{pier,vic,city,west}/flights/day_pairs
+
+Each ``--data`` group is scored as the stages score it: an aligned or aggregated folder against
+its ``--reference`` column (``--split`` of its manifest), a flight on its full frames.
 """
 
 from __future__ import annotations
@@ -62,11 +66,17 @@ def main() -> None:
     p.add_argument("--data", type=Path, nargs="+", action="append", required=True,
                    help="folders scored together (repeat --data for another pooled set)")  # fmt: skip
     p.add_argument("--reference", default="label", help="manifest column (label or truth)")
+    p.add_argument("--split", default="all", help="manifest split: all, train or val")
     p.add_argument("--crop-size", type=int, default=0, help="flights: the centred crop (0 = full)")
     a = p.parse_args()
     torch.set_num_threads(max(1, torch.get_num_threads()))
     for group in a.data:
-        conf = {**default_conf, "reference": a.reference, "crop_size": a.crop_size}
+        conf = {
+            **default_conf,
+            "reference": a.reference,
+            "split": a.split,
+            "crop_size": a.crop_size,
+        }
         row = {"data": [str(d) for d in group]}
         for variant in ("as_trained", "centre_taps_only"):
             model, tconf = models.load_checkpoint(a.checkpoint)
