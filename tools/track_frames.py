@@ -3,7 +3,9 @@
 Reads a ``closed_loop.csv`` (the ``track`` stage's, or one written by ``tools/ab_track.py``) and
 the night flight's truth, and prints per frame: the track's error, the prediction's error (where
 the search was centred), the fix's error, the fix's status, the filter's decision, the fix's NIS,
-the track's sigma and the drift-rate estimate (0 without ``vio_drift_states``). With
+the track's sigma and the drift-rate estimate (0 without ``vio_drift_states``), the error of the
+track smoothed after the flight where the file has it, and last a line on the fixes the filter
+used (mean error vector, RMS, lag-1 autocorrelation). With
 ``--prior`` it first prints the onboard prior's step errors: along and across the true step,
 mean and 1-sigma per step, and their lag-one autocorrelation (consecutive steps erring alike is
 what ``vio_drift_states`` models; docs/tracking.md, "Session 10"). Example::
@@ -65,7 +67,25 @@ def main() -> None:
         "rate_x": m.get("drift_rate_x", 0.0),
         "rate_y": m.get("drift_rate_y", 0.0),
     })  # fmt: skip
+    if "smooth_x_m" in m:  # the after-flight smoothed track (lightsout.tracking.smooth)
+        out.insert(2, "smooth_m", np.hypot(m.smooth_x_m - tx, m.smooth_y_m - ty))
     print(out.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    print(used_fixes(m))
+
+
+def used_fixes(m: pd.DataFrame) -> str:
+    """The fixes the filter used (accepted, confirmed, re-acquired): their mean error vector, RMS
+    and the lag-1 autocorrelation of their errors per axis, in frame order (one line)."""
+    used = m.decision.isin(["accepted", "confirmed", "reacquired"]).to_numpy()
+    e = np.stack([m.fix_x_m - m.x_m_true, m.fix_y_m - m.y_m_true], 1)[used]
+    if len(e) < 3:
+        return f"fixes used: {len(e)}"
+    ac = [float(np.corrcoef(e[:-1, i], e[1:, i])[0, 1]) for i in range(2)]
+    return (
+        f"fixes used: {len(e)}; error mean east {e[:, 0].mean():+.2f} north {e[:, 1].mean():+.2f} m,"
+        f" RMS {np.sqrt((e**2).sum(1).mean()):.2f} m, lag-1 autocorrelation east {ac[0]:.2f}"
+        f" north {ac[1]:.2f}"
+    )
 
 
 if __name__ == "__main__":
