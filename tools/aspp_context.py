@@ -69,7 +69,6 @@ def main() -> None:
     p.add_argument("--split", default="all", help="manifest split: all, train or val")
     p.add_argument("--crop-size", type=int, default=0, help="flights: the centred crop (0 = full)")
     a = p.parse_args()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     for group in a.data:
         conf = {
             **default_conf,

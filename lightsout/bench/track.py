@@ -19,12 +19,11 @@ import time
 from dataclasses import replace
 
 import numpy as np
-import pandas as pd
 
 from ..localization.localize import frame_inputs
 from ..tracking.closed_loop import fixes_table, open_loop, run_closed_loop
 from ..tracking.fuse import fuse
-from ..tracking.metrics import error_summary, position_errors
+from ..tracking.metrics import track_rows
 from .flight_inputs import add_flight_arguments, load_flight_and_localizer
 
 logger = logging.getLogger(__name__)
@@ -70,11 +69,9 @@ def run(args: argparse.Namespace) -> int:
     fin = fx[np.isfinite(fx[["x_m", "y_m"]].to_numpy(float)).all(axis=1)]
     clf = fixes_table(cl)
     clf = clf[np.isfinite(clf[["x_m", "y_m"]].to_numpy(float)).all(axis=1)]
-    rows = []
-    for name, tk in (("drift_only", prior), ("fixes_only (open loop)", fin), ("fused (open loop)", fused),
-                     ("closed_loop fixes", clf), ("closed_loop", cl)):  # fmt: skip
-        rows.append({"track": name, **error_summary(position_errors(tk, truth), n)})
-    table = pd.DataFrame(rows)
+    table = track_rows({"drift_only": prior, "fixes_only (open loop)": fin,
+                        "fused (open loop)": fused, "closed_loop fixes": clf, "closed_loop": cl},
+                       truth)  # fmt: skip
     cols = ["track", "n_frames", "rmse_2d_m", "median_2d_m", "pct_gt_5m",
             "longest_excursion_frames", "longest_excursion_m"]  # fmt: skip
     drift = np.linalg.norm(pxy - truth[["x_m", "y_m"]].to_numpy(float), axis=1)

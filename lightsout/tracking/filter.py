@@ -337,9 +337,13 @@ class FixFusionFilter:
         self._rejected = []
         self._held = []
         self._anchored = False
+        self._record_step(None)
+
+    def _record_step(self, F: np.ndarray | None) -> None:
+        """With ``record``: start this frame's ``FilterStep`` at the current (predicted) state."""
         if self.record:
-            self.steps.append(FilterStep(None, self.x.copy(), self.P.copy(), self.x.copy(),
-                                         self.P.copy()))  # fmt: skip
+            x, P = self.x.copy(), self.P.copy()
+            self.steps.append(FilterStep(F, x, P, x.copy(), P.copy()))
 
     def _require_init(self) -> None:
         if self.x is None or self.P is None:
@@ -448,9 +452,7 @@ class FixFusionFilter:
             # skipped (ambiguous, low evidence) or missing say nothing about it
             self.P[:2, :2] *= c["dead_reckoning_inflation"]
         self.P = 0.5 * (self.P + self.P.T)
-        if self.record:
-            self.steps.append(FilterStep(F, self.x.copy(), self.P.copy(), self.x.copy(),
-                                         self.P.copy()))  # fmt: skip
+        self._record_step(F)
         return self.position, self.search_radius()
 
     # ---------------------------------------------------------------- update

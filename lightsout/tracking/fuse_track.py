@@ -52,7 +52,7 @@ from ..flight import read_flight
 from . import closed_loop as cl
 from .filter import default_conf as filter_default_conf
 from .fuse import check_fixes, consistency, fuse
-from .metrics import compare_tracks, error_summary, position_errors
+from .metrics import compare_tracks, track_rows
 from .smooth import smoothed_track
 
 logger = logging.getLogger(__name__)
@@ -140,10 +140,10 @@ def main(
     truth = flight.truth
     comparison = None
     if truth is not None:
-        comparison = compare_tracks(prior, fixes, fused, truth, conf["threshold_m"])
-        smoothed = {"track": "fused_smoothed", **error_summary(
-            position_errors(smoothed_track(fused), truth), len(truth), conf["threshold_m"])}  # fmt: skip
-        comparison = pd.concat([comparison, pd.DataFrame([smoothed])], ignore_index=True)
+        comparison = pd.concat([
+            compare_tracks(prior, fixes, fused, truth, conf["threshold_m"]),
+            track_rows({"fused_smoothed": smoothed_track(fused)}, truth, conf["threshold_m"]),
+        ], ignore_index=True)  # fmt: skip
         metrics["comparison"] = comparison.to_dict("records")
     metrics["consistency"] = consistency(fused, truth, prob=conf["consistency_prob"])
     closed = yaw_summary = yaw_frames = None
@@ -164,16 +164,12 @@ def main(
             "fix_status_counts": closed.fix_status.value_counts().to_dict(),
         }
         if truth is not None:
-            n = len(truth)
-            rows = [
-                {"track": "closed_loop", **error_summary(position_errors(closed, truth), n,
-                                                         conf["threshold_m"])},
-                {"track": "closed_loop_fixes", **error_summary(position_errors(
-                    _finite(cl.fixes_table(closed)), truth), n, conf["threshold_m"])},
-                {"track": "closed_loop_smoothed", **error_summary(position_errors(
-                    smoothed_track(closed), truth), n, conf["threshold_m"])},
-            ]  # fmt: skip
-            comparison = pd.concat([comparison, pd.DataFrame(rows)], ignore_index=True)
+            rows = track_rows({
+                "closed_loop": closed,
+                "closed_loop_fixes": _finite(cl.fixes_table(closed)),
+                "closed_loop_smoothed": smoothed_track(closed),
+            }, truth, conf["threshold_m"])  # fmt: skip
+            comparison = pd.concat([comparison, rows], ignore_index=True)
             metrics["comparison"] = comparison.to_dict("records")
     if yaw_summary is not None:
         metrics["yaw_study"] = yaw_summary.to_dict("records")

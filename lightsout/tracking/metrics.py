@@ -130,9 +130,18 @@ def compare_tracks(
     Returns:
         DataFrame with ``METRIC_COLUMNS``, rows ``drift_only``, ``fixes_only``, ``fused``.
     """
-    n = len(truth)
     fx = fixes[np.isfinite(fixes[["x_m", "y_m"]].to_numpy(float)).all(axis=1)]
-    rows = []
-    for name, track in (("drift_only", prior), ("fixes_only", fx), ("fused", fused)):
-        rows.append({"track": name, **error_summary(position_errors(track, truth), n, threshold_m)})
+    return track_rows({"drift_only": prior, "fixes_only": fx, "fused": fused}, truth, threshold_m)
+
+
+def track_rows(
+    tracks: dict[str, pd.DataFrame], truth: pd.DataFrame, threshold_m: float = 5.0
+) -> pd.DataFrame:
+    """One ``METRIC_COLUMNS`` row per named track (``frame_id, x_m, y_m``; NaN = no position),
+    scored against ``truth`` over all of the flight's frames."""
+    n = len(truth)
+    rows = [
+        {"track": name, **error_summary(position_errors(track, truth), n, threshold_m)}
+        for name, track in tracks.items()
+    ]
     return pd.DataFrame(rows, columns=METRIC_COLUMNS)
