@@ -41,6 +41,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--neighbourhood", type=int, default=None, help="pruning radius in voxels")
     parser.add_argument("--connectivity", type=int, choices=[6, 26], default=None)
     parser.add_argument("--prune-output", choices=["points", "voxels"], default=None)
+    parser.add_argument(
+        "--terrain-rule",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="tree and building points on the ground take their next class (mapping/terrain.py)",
+    )
+    parser.add_argument(
+        "--terrain-window", type=float, default=None,
+        help="terrain opening width in metres: wider than the largest building's narrow side",
+    )  # fmt: skip
     parser.add_argument("--recording", action="store_true", help="also write map.rrd (rerun)")
     parser.add_argument("--no-las", action="store_true", help="skip the LAS/LAZ export")
     parser.add_argument("--out", required=True)
@@ -95,7 +105,13 @@ def run(args: argparse.Namespace) -> int:
         )
         if v is not None
     }  # fmt: skip
-    conf = {"prune": prune, "write_las": not args.no_las, "write_recording": args.recording}
+    terrain = {
+        k: v
+        for k, v in (("enabled", args.terrain_rule), ("window_m", args.terrain_window))
+        if v is not None
+    }
+    conf = {"prune": prune, "terrain": terrain, "write_las": not args.no_las,
+            "write_recording": args.recording}  # fmt: skip
     prov = {"cloud": info, "num_views": len(views), "views_without_labels": int(missing)}
     main(
         conf,

@@ -13,7 +13,8 @@ Everything is written under ``OUT.partial`` and renamed at the end, so a failed 
 half-written map. Views come from a COLMAP model in the site frame (``views_from_model``) or from a
 flight's poses (``views_from_flight``), with label images named ``<image stem>.png``.
 
-Configuration (``default_conf``): ``fusion`` (see ``fusion.default_conf``), ``prune`` (see
+Configuration (``default_conf``): ``fusion`` (see ``fusion.default_conf``), ``terrain`` (the
+class-height rule between the vote and the pruning, see ``terrain.default_conf``), ``prune`` (see
 ``prune.default_conf``), ``write_las`` and ``write_recording`` (bools).
 """
 
@@ -29,15 +30,19 @@ import yaml
 from ..config import merge_conf
 from ..geometry.geodesy import LocalFrame
 from ..semantic_map import SemanticMap, write_las, write_map
+from ..taxonomy import IGNORE
 from .fusion import FusionError, LabelledView, fuse_labels
 from .fusion import default_conf as fusion_conf
 from .prune import default_conf as prune_conf
 from .prune import prune_to_class_edges
+from .terrain import default_conf as terrain_conf
+from .terrain import enforce_elevated_classes, height_above_terrain
 
 logger = logging.getLogger(__name__)
 
 default_conf = {
     "fusion": {**fusion_conf, "keep_votes": False},
+    "terrain": dict(terrain_conf),
     "prune": dict(prune_conf),
     "write_las": True,
     "write_recording": False,
@@ -150,7 +155,17 @@ def main(
     if (out / "fusion.yaml").exists() and not overwrite:
         raise FileExistsError(f"{out} already holds a fused map; pass overwrite=True to replace it")
     logger.info("fuse: %d points, %d views, conf %s", len(xyz), len(views), conf)
-    fused = fuse_labels(xyz, views, conf["fusion"])
+    terrain = conf["terrain"]
+    # the class-height rule needs each point's runner-up classes, so the votes are kept for it
+    fusion = {**conf["fusion"], "keep_votes": conf["fusion"]["keep_votes"] or terrain["enabled"]}
+    fused = fuse_labels(xyz, views, fusion)
+    if terrain["enabled"]:
+        h = height_above_terrain(xyz, terrain)
+        fused.cls, fused.stats["terrain"] = enforce_elevated_classes(
+            fused.cls, fused.votes, h, terrain
+        )
+        labelled = int((fused.cls != IGNORE).sum())  # the rule may leave points unlabelled
+        fused.stats.update(num_labelled=labelled, num_unlabelled=len(xyz) - labelled)
     pruned = prune_to_class_edges(xyz, fused.cls, rgb, conf["prune"])
     work = out.with_name(out.name + ".partial")
     if work.exists():
