@@ -34,6 +34,15 @@ Hence the defaults:
 * ``min_support: 2``: a voxel takes part only if at least two of its 26 neighbours share its class.
   Isolated one- and two-voxel specks are segmentation noise, and each would otherwise keep its
   whole neighbourhood; blocks and the interior of lines one voxel wide have two or more.
+* ``step_voxels: 0``: how far above and below a voxel its horizontal face neighbours are also
+  looked for. A nadir camera sees a crown or a roof edge right beside the ground it overhangs,
+  but in the 2.5D cloud the two lie a height step apart, with no face neighbour between them, so
+  the 6- (or 26-) neighbourhood finds no transition there. Where the teacher's labels bleed from
+  the crown onto the ground (the shadows ``terrain.py`` describes), the bled band makes a
+  transition on the ground and hides the gap; once the class-height rule gives that band back
+  to the ground, only ``step_voxels`` finds the crown's edge. A step of ``step_voxels * voxel``
+  metres is reached (the default profiles: 80 voxels = 40 m at 0.5 m, the twin's tallest
+  building); the voxels on both sides of the step are kept.
 * ``mode_filter_passes: 0``: passes of a majority (mode) filter over the voxel classes before the
   transition test, each voxel taking the class most frequent among itself and its 26 neighbours
   (its own class wins ties), and its points taking its new class. Fused teacher labels are ragged
@@ -47,6 +56,7 @@ Configuration (``default_conf``):
     neighbourhood: radius in voxels of the neighbourhood searched for another class.
     connectivity: 6 (axis-aligned neighbours only) or 26 (full cube of the radius).
     min_support: same-class voxels among the 26 neighbours a voxel needs to take part (0 = off).
+    step_voxels: vertical reach, in voxels, of the horizontal face neighbours (0 = off; above).
     mode_filter_passes: majority-filter passes over the voxel classes before the test (0 = off).
     output: ``points`` keeps the original points of kept voxels; ``voxels`` keeps one point per
         (kept voxel, class): the centroid of that class's points, with their mean colour.
@@ -69,6 +79,7 @@ default_conf = {
     "neighbourhood": 1,
     "connectivity": 6,
     "min_support": 2,
+    "step_voxels": 0,
     "mode_filter_passes": 0,
     "output": "points",
 }
@@ -99,12 +110,19 @@ class PruneResult:
     stats: dict = field(default_factory=dict)
 
 
-def _offsets(radius: int, connectivity: int) -> np.ndarray:
+def _offsets(radius: int, connectivity: int, step: int = 0) -> np.ndarray:
+    """Neighbour offsets (K, 3) in voxels: the cube of ``radius`` (6: its axes only), plus the
+    horizontal face neighbours at every height within ``step`` voxels."""
     r = np.arange(-radius, radius + 1)
     off = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     off = off[np.any(off != 0, 1)]
     if connectivity == 6:
         off = off[(off != 0).sum(1) == 1]
+    if step > 0:
+        face = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]])
+        dz = np.arange(-step, step + 1)
+        steps = np.column_stack([np.repeat(face, len(dz), 0), np.tile(dz, len(face))])
+        off = np.unique(np.concatenate([off, steps]), axis=0)
     return off
 
 
@@ -208,7 +226,9 @@ def prune_to_class_edges(
         isinstance(conf["voxel_size_m"], (int, float)) and conf["voxel_size_m"] > 0
     ):
         raise ConfigError(f"prune.voxel_size_m must be > 0 or 'auto', got {conf['voxel_size_m']!r}")
-    for key, low in (("neighbourhood", 1), ("min_support", 0), ("mode_filter_passes", 0)):
+    for key, low in (
+        ("neighbourhood", 1), ("min_support", 0), ("step_voxels", 0), ("mode_filter_passes", 0)
+    ):  # fmt: skip
         if not isinstance(conf[key], int) or isinstance(conf[key], bool) or conf[key] < low:
             raise ConfigError(f"prune.{key} must be an integer >= {low}, got {conf[key]!r}")
     xyz = np.asarray(xyz, np.float64)
@@ -228,7 +248,7 @@ def prune_to_class_edges(
     voxel = point_spacing(xyz[li]) if auto else float(conf["voxel_size_m"])
     # voxel keys, shifted by the radius (and 1 for the support test) so that neighbours never go
     # negative, hashed into one int64; the grid is centred on the minimum corner (see module doc)
-    pad = max(r, 1)
+    pad = max(r, 1, int(conf["step_voxels"]))
     keys = np.floor((xyz[li] - xyz[li].min(0)) / voxel + 0.5).astype(np.int64) + pad
     span = keys.max(0) + pad + 1
     if float(span[0]) * float(span[1]) * float(span[2]) > 2**62:
@@ -269,7 +289,7 @@ def prune_to_class_edges(
     # a voxel whose own points disagree is an edge too
     edge = np.zeros(len(voxels), bool)
     edge[inverse[cls[li] != vclass[inverse]]] = True
-    for off in _offsets(r, int(conf["connectivity"])):
+    for off in _offsets(r, int(conf["connectivity"]), int(conf["step_voxels"])):
         nb = neighbour(off)
         edge |= (nb >= 0) & supported[nb] & (vclass[nb] != vclass)
     edge &= supported
@@ -285,6 +305,7 @@ def prune_to_class_edges(
         "neighbourhood": r,
         "connectivity": int(conf["connectivity"]),
         "min_support": m,
+        "step_voxels": int(conf["step_voxels"]),
         "mode_filter_passes": passes,
         "output": conf["output"],
     }

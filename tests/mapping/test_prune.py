@@ -11,7 +11,7 @@ from lightsout.config import ConfigError
 from lightsout.mapping.prune import PruneError, prune_to_class_edges
 
 
-def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0, passes=0):
+def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0, passes=0, step=0):
     """Per voxel, by dicts: majority class, mode filter, support among the 26 neighbours, transitions."""
     lab = cls != 255
     # voxel centres on the minimum corner: voxel k spans [k - 1/2, k + 1/2) voxels from it
@@ -41,6 +41,8 @@ def brute_force_keep(xyz, cls, voxel, radius, connectivity, min_support=0, passe
     offs = [o for o in itertools.product(range(-radius, radius + 1), repeat=3) if any(o)]
     if connectivity == 6:
         offs = [o for o in offs if sum(x != 0 for x in o) == 1]
+    faces = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+    offs += [(a, b, dz) for a, b in faces for dz in range(-step, step + 1)]  # repeats do no harm
     edge = {k: False for k in votes}
     for k, c in vclass.items():
         e = len(votes[k]) > 1 and not passes  # filtered: the points take the voxel's class
@@ -78,11 +80,15 @@ def noisy_cloud(cloud):
 
 class TestPrune:
     @pytest.mark.parametrize(
-        "noisy,radius,conn,support,passes",
-        [(False, 1, 26, 0, 0), (False, 1, 6, 0, 0), (False, 2, 26, 0, 0), (False, 1, 6, 2, 0),
-         (False, 2, 26, 3, 0), (True, 1, 6, 2, 0), (True, 1, 6, 2, 1), (True, 1, 26, 0, 2)],
+        "noisy,radius,conn,support,passes,step",
+        [(False, 1, 26, 0, 0, 0), (False, 1, 6, 0, 0, 0), (False, 2, 26, 0, 0, 0),
+         (False, 1, 6, 2, 0, 0), (False, 2, 26, 3, 0, 0), (True, 1, 6, 2, 0, 0),
+         (True, 1, 6, 2, 1, 0), (True, 1, 26, 0, 2, 0), (False, 1, 6, 0, 0, 2),
+         (True, 1, 6, 2, 0, 3), (True, 2, 26, 2, 1, 3)],
     )  # fmt: skip
-    def test_matches_brute_force(self, cloud, noisy_cloud, noisy, radius, conn, support, passes):
+    def test_matches_brute_force(
+        self, cloud, noisy_cloud, noisy, radius, conn, support, passes, step
+    ):
         xyz, cls = noisy_cloud if noisy else cloud
         conf = {
             "voxel_size_m": 1.0,
@@ -90,9 +96,10 @@ class TestPrune:
             "connectivity": conn,
             "min_support": support,
             "mode_filter_passes": passes,
+            "step_voxels": step,
         }
         res = prune_to_class_edges(xyz, cls, conf=conf)
-        ref = brute_force_keep(xyz, cls, 1.0, radius, conn, support, passes)
+        ref = brute_force_keep(xyz, cls, 1.0, radius, conn, support, passes, step)
         np.testing.assert_array_equal(res.keep, ref)
         assert res.stats["num_kept"] == ref.sum()
         assert res.stats["kept_fraction"] == pytest.approx(ref.sum() / len(xyz))
@@ -185,6 +192,24 @@ class TestBoundaryAnalytic:
         if conn == 6:  # no border effect: every diagonal cell has its face neighbours
             expected = sum(on_diagonal(c + b, nx, ny) for b in band)
             assert res.stats["kept_fraction"] == pytest.approx(expected / (nx * ny))
+
+    def test_a_height_step_is_an_edge_only_within_reach(self):
+        """A crown 8 m over the lawn beside it, with nothing between: no face neighbour crosses
+        the step, so only ``step_voxels`` >= 8 m / 0.5 m finds it, and then exactly the column
+        on each side."""
+        xyz, i, _ = grid()
+        xyz[:, 2] = np.where(i >= 40, 8.0, 0.0)
+        cls = np.where(i >= 40, 4, 5).astype(np.uint8)
+        for step in (0, 15):
+            res = prune_to_class_edges(xyz, cls, conf={"step_voxels": step})
+            assert res.stats["num_kept"] == 0
+        for step in (16, 20):
+            res = prune_to_class_edges(xyz, cls, conf={"step_voxels": step})
+            np.testing.assert_array_equal(res.keep, (i == 39) | (i == 40))
+            assert res.stats["step_voxels"] == step
+        # the same step with one class on both sides is no edge
+        same = prune_to_class_edges(xyz, np.full(len(xyz), 5, np.uint8), conf={"step_voxels": 20})
+        assert same.stats["num_kept"] == 0
 
     def test_specks_make_no_edges(self):
         xyz, i, j = grid()
