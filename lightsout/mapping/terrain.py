@@ -3,9 +3,10 @@
 A daytime mapping flight sees cast shadows, and a segmentation teacher labels the shadowed
 ground beside a tree crown or a building partly as the object that casts the shadow: every view
 of the flight sees the same shadow, so the majority vote cannot undo it. On the twin's vic site
-the fused tree labels reach about a metre north of the crowns (the sun stood south), and the
-night fixes inherit that as a northward bias (docs/mapping.md, "Shadows"). The cloud's own
-geometry tells such points apart: they lie on the ground, and a crown or a roof does not.
+the fused tree labels reach about a metre north of the crowns (its mapping flight flies at
+14:00, with the sun south-south-west), and the night fixes inherit that as a northward bias
+(docs/mapping.md, "Shadows"). The cloud's own geometry tells such points apart: they lie on the
+ground, and a crown or a roof does not.
 
 ``height_above_terrain`` estimates a digital terrain model from the cloud itself: the median
 height of the points in each ``cell_m`` cell (empty cells take their nearest filled cell), then a
