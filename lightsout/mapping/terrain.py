@@ -49,6 +49,9 @@ from ..taxonomy import BUILDING, CLASSES, IGNORE, TREE
 logger = logging.getLogger(__name__)
 
 ELEVATED_CLASSES = (BUILDING, TREE)
+# above this share of a class on the ground, the window (or the terrain) is suspect: on the twin's
+# default sites the share is 5-21%, and 33% for vic's few small buildings (session 21)
+WARN_GROUNDED_FRACTION = 0.5
 
 default_conf = {
     "enabled": False,
@@ -146,8 +149,10 @@ def enforce_elevated_classes(
         conf: overrides of ``default_conf`` (``elevated_min_m`` is read).
 
     Returns:
-        ``(cls, stats)``: the new classes (a copy) and counts per elevated class of the points
-        that took another class (``relabelled``) or none (``unlabelled``).
+        ``(cls, stats)``: the new classes (a copy) and per elevated class the counts of the
+        points that took another class (``relabelled``) or none (``unlabelled``), and the share
+        of its points that were on the ground (``grounded_fraction``; a warning is logged above
+        ``WARN_GROUNDED_FRACTION``).
     """
     conf = merge_conf(default_conf, conf, "terrain")
     n = len(cls)
@@ -167,6 +172,15 @@ def enforce_elevated_classes(
         name = CLASSES[c].name
         stats[f"{name}_relabelled"] = int((was & (new != IGNORE)).sum())
         stats[f"{name}_unlabelled"] = int((was & (new == IGNORE)).sum())
+        share = float(was.sum() / max(int((cls == c).sum()), 1))
+        stats[f"{name}_grounded_fraction"] = share
+        if share > WARN_GROUNDED_FRACTION:
+            logger.warning(
+                "terrain: %.0f%% of the %s points lie within %.1f m of the estimated ground: "
+                "a %s wider than terrain.window_m is taken for ground, or the terrain is wrong; "
+                "raise window_m above the widest one's narrow side, or turn the rule off",
+                100 * share, name, conf["elevated_min_m"], name,
+            )  # fmt: skip
     out[grounded] = new
     logger.info("terrain: %d tree or building points lie within %.1f m of the ground: %s",
                 stats["num_grounded"], conf["elevated_min_m"], stats)  # fmt: skip

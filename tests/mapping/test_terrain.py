@@ -146,6 +146,28 @@ class TestEnforceElevatedClasses:
         )
         np.testing.assert_array_equal(out, [PERVIOUS, PERVIOUS, TREE])
 
+    def test_a_building_wider_than_the_window_is_reported(self, caplog):
+        """A 150 m roof under a 100 m opening is taken for ground: every point of it is grounded,
+        and the log says which key to raise; a 200 m window leaves it a building."""
+        g = np.arange(0.0, 300.0, 1.0)
+        xy = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+        roof = np.all(np.abs(xy - 150) < 75, axis=1)
+        xyz = np.column_stack([xy, np.where(roof, 12.0, 0.0)])
+        cls = np.where(roof, BUILDING, IMPERVIOUS).astype(np.uint8)
+        votes = np.zeros((len(xyz), 8), np.int32)
+        votes[np.arange(len(xyz)), cls] = 3
+        votes[:, IMPERVIOUS] += 1
+        for window, too_narrow in ((100.0, True), (200.0, False)):
+            caplog.clear()
+            h = height_above_terrain(xyz, {"window_m": window})
+            out, stats = enforce_elevated_classes(cls, votes, h)
+            share = stats["building_grounded_fraction"]
+            # too narrow: all but the rim, where the bilinear read mixes in the ground beside the roof
+            assert share > 0.95 if too_narrow else share == 0
+            warned = [r for r in caplog.records if "terrain.window_m" in r.getMessage()]
+            assert len(warned) == too_narrow
+            assert (out[roof] == BUILDING).mean() == pytest.approx(1 - share)
+
     def test_bad_input(self):
         with pytest.raises(ValueError, match="one row per point"):
             enforce_elevated_classes(np.zeros(3, np.uint8), np.zeros((2, 8)), np.zeros(3))
