@@ -41,8 +41,9 @@ Hence the defaults:
   the crown onto the ground (the shadows ``terrain.py`` describes), the bled band makes a
   transition on the ground and hides the gap; once the class-height rule gives that band back
   to the ground, only ``step_voxels`` finds the crown's edge. A step of ``step_voxels * voxel``
-  metres is reached (80 voxels = 40 m at 0.5 m, the twin's tallest building), and the voxels
-  on both sides of it are kept. Off in the profiles: measured in docs/mapping.md, "Shadows".
+  metres is reached (40 voxels at the default maps' 1 m voxels: the twin's tallest building),
+  and the voxels on both sides of it are kept. Off in the profiles: measured (with 80) in
+  docs/mapping.md, "Shadows".
 * ``mode_filter_passes: 0``: passes of a majority (mode) filter over the voxel classes before the
   transition test, each voxel taking the class most frequent among itself and its 26 neighbours
   (its own class wins ties), and its points taking its new class. Fused teacher labels are ragged
