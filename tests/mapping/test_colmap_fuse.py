@@ -118,3 +118,25 @@ def test_bad_model_dirs(tmp_path):
     write_model(tmp_path / "m", [cam], [], [])
     with pytest.raises(ColmapModelError, match="no registered image"):
         read_views(tmp_path / "m")
+
+
+def test_fuse_command_line_sets_the_class_height_rule(model, tmp_path):
+    from lightsout.cli import main
+
+    root, _, xyz = model
+    common = ["fuse", "--reconstruction", str(root), "--labels", str(root / "labels"),
+              f"--origin={FRAME.lat0},{FRAME.lon0},{FRAME.h0}", "--no-las"]  # fmt: skip
+    assert (
+        main([*common, "--terrain-rule", "--terrain-window", "30", "--out", str(tmp_path / "a")])
+        == 0
+    )
+    stats = yaml.safe_load((tmp_path / "a" / "fusion.yaml").read_text())
+    assert stats["conf"]["terrain"]["enabled"] and stats["conf"]["terrain"]["window_m"] == 30.0
+    # true labels: the roof stands 10 m up, so next to none of its points count as on the ground
+    assert stats["fusion"]["terrain"]["building_grounded_fraction"] < 0.1
+    full = read_map(tmp_path / "a" / "labelled")
+    roof = true_class(full.xyz) == 1
+    assert (full.cls[roof] == 1).mean() > 0.9
+    assert main([*common, "--no-terrain-rule", "--out", str(tmp_path / "b")]) == 0
+    stats = yaml.safe_load((tmp_path / "b" / "fusion.yaml").read_text())
+    assert not stats["conf"]["terrain"]["enabled"] and "terrain" not in stats["fusion"]
