@@ -38,7 +38,7 @@ fuse:
   # them; on the default sites this raised the labels' agreement with the truth on all four and
   # took vic's closed loop from 1.66 to 1.07 m, but its single-frame fixes from 8.70 to 13.21 m
   # (docs/mapping.md, "Shadows"). prune.step_voxels (edges across height steps) was measured
-  # with it and not adopted.
+  # with it and not adopted. The quick profile keeps it off (README, "quick").
   conf: {terrain: {enabled: true}}
 localize:
   # model_sigma_m: the map's and the segmentation's own error, which the loss curvature cannot

@@ -34,13 +34,10 @@ reconstruct:
   conf: {}
   dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
-  # terrain.enabled (session 21): tree and building points on the ground take their next-voted
-  # class. The teacher labels the mapping flight's cast shadows as the tree or building that casts
-  # them; on the default sites this raised the labels' agreement with the truth on all four and
-  # took vic's closed loop from 1.66 to 1.07 m, but its single-frame fixes from 8.70 to 13.21 m
-  # (docs/mapping.md, "Shadows"). prune.step_voxels (edges across height steps) was measured
-  # with it and not adopted.
-  conf: {terrain: {enabled: true}}
+  # the class-height rule (terrain.enabled, on in the other profiles) is off here: with this
+  # profile's models it took pier's closed loop from 1.95 to 3.48 m, 8 frames over 5 m (session 21,
+  # README "quick"), where on the default profile it helped (docs/mapping.md, "Shadows")
+  conf: {}
 localize:
   # model_sigma_m: the map's and the segmentation's own error, which the loss curvature cannot
   # see, fitted on session 5's default run (tools/calibrate_fixes.py; docs/localization.md)
