@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
-from scipy import ndimage
 
 from ..geometry.camera import Camera
+from ..geometry.grid import bin_columns, fill_nearest
 from ..semantic_map import SemanticMap
 from ..taxonomy import IGNORE
 
@@ -65,26 +65,11 @@ def label_raster(smap: SemanticMap, cell_m: float = 1.0) -> LabelRaster:
     if not keep.any():
         raise ValueError(f"the map has no labelled point ({len(smap)} points, all unlabelled)")
     xyz, cls = smap.xyz[keep], smap.cls[keep]
-    x0, y0 = float(xyz[:, 0].min()), float(xyz[:, 1].min())
-    nx = int(np.floor((xyz[:, 0].max() - x0) / cell_m)) + 1
-    ny = int(np.floor((xyz[:, 1].max() - y0) / cell_m)) + 1
-    c = np.floor((xyz[:, 0] - x0) / cell_m).astype(np.int64)
-    r = np.floor((xyz[:, 1] - y0) / cell_m).astype(np.int64)
-    key = r * nx + c
-    order = np.lexsort((xyz[:, 2], key))  # by cell, then by height: the last of a cell is its top
-    ks = key[order]
-    last = np.r_[np.nonzero(np.diff(ks))[0], len(ks) - 1]
-    top = order[last]
-    height = np.full(ny * nx, np.nan)
-    grid_cls = np.full(ny * nx, IGNORE, np.uint8)
-    height[ks[last]] = xyz[top, 2]
-    grid_cls[ks[last]] = cls[top]
-    height, grid_cls = height.reshape(ny, nx), grid_cls.reshape(ny, nx)
-    empty = ~np.isfinite(height)
-    if empty.any():
-        _, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
-        height = height[ri, ci]
-    return LabelRaster(x0, y0, float(cell_m), height, grid_cls)
+    columns = bin_columns(xyz, cell_m)  # each cell takes its top point's height and class
+    top = columns.top()
+    height = fill_nearest(columns.scatter(xyz[top, 2], np.nan, float))
+    grid_cls = columns.scatter(cls[top], IGNORE, np.uint8)
+    return LabelRaster(columns.x0, columns.y0, float(cell_m), height, grid_cls)
 
 
 class MapRenderer:

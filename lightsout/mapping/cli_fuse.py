@@ -13,6 +13,11 @@ from ..geometry.geodesy import LocalFrame
 logger = logging.getLogger(__name__)
 
 
+def _given(**flags) -> dict:
+    """The flags the user gave (not None): config overrides that leave the rest at the defaults."""
+    return {k: v for k, v in flags.items() if v is not None}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--reconstruction",
@@ -97,19 +102,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(
             "give --flight (poses) or --reconstruction with --labels (segmented images)"
         )
-    prune = {
-        k: v
-        for k, v in (
-            ("voxel_size_m", args.voxel), ("neighbourhood", args.neighbourhood),
-            ("connectivity", args.connectivity), ("output", args.prune_output),
-        )
-        if v is not None
-    }  # fmt: skip
-    terrain = {
-        k: v
-        for k, v in (("enabled", args.terrain_rule), ("window_m", args.terrain_window))
-        if v is not None
-    }
+    prune = _given(
+        voxel_size_m=args.voxel, neighbourhood=args.neighbourhood,
+        connectivity=args.connectivity, output=args.prune_output,
+    )  # fmt: skip
+    terrain = _given(enabled=args.terrain_rule, window_m=args.terrain_window)
     conf = {"prune": prune, "terrain": terrain, "write_las": not args.no_las,
             "write_recording": args.recording}  # fmt: skip
     prov = {"cloud": info, "num_views": len(views), "views_without_labels": int(missing)}

@@ -44,6 +44,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..config import ConfigError, merge_conf
+from ..geometry.grid import bin_columns, fill_nearest
 from ..taxonomy import BUILDING, CLASSES, IGNORE, TREE
 
 logger = logging.getLogger(__name__)
@@ -110,25 +111,11 @@ def terrain_model(xyz: np.ndarray, conf: dict | None = None) -> TerrainGrid:
     xyz = np.asarray(xyz, float)
     _check(xyz, conf)
     cell = float(conf["cell_m"])
-    lo = xyz[:, :2].min(0)
-    ij = np.floor((xyz[:, :2] - lo) / cell).astype(np.int64)  # (col, row)
-    cols, rows = ij.max(0) + 1
-    flat = ij[:, 1] * cols + ij[:, 0]
-    order = np.lexsort((xyz[:, 2], flat))  # by cell, then by height
-    flat_s, z_s = flat[order], xyz[order, 2]
-    start = np.flatnonzero(np.r_[True, flat_s[1:] != flat_s[:-1]])
-    count = np.diff(np.r_[start, len(flat_s)])
-    median = 0.5 * (z_s[start + (count - 1) // 2] + z_s[start + count // 2])
-    grid = np.full(rows * cols, np.nan)
-    grid[flat_s[start]] = median
-    grid = grid.reshape(rows, cols)
-    empty = np.isnan(grid)
-    if empty.any():  # each empty cell takes its nearest filled one
-        idx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
-        grid = grid[tuple(idx)]
+    columns = bin_columns(xyz, cell)
+    grid = fill_nearest(columns.scatter(columns.median(xyz[:, 2]), np.nan, float))
     k = int(np.ceil(conf["window_m"] / cell)) | 1  # odd, so the window is centred
     ground = ndimage.grey_opening(grid, size=(k, k), mode="nearest")
-    return TerrainGrid(float(lo[0] + cell / 2), float(lo[1] + cell / 2), cell, ground)
+    return TerrainGrid(columns.x0 + cell / 2, columns.y0 + cell / 2, cell, ground)
 
 
 def height_above_terrain(xyz: np.ndarray, conf: dict | None = None) -> np.ndarray:
