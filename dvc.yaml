@@ -109,6 +109,7 @@ stages:
     deps:
       - notebooks/05_student.ipynb
       - data/seg/aligned
+      - data/seg/teacher  # read only with student.conf.distill.teacher (off in the default)
       - data/sites
       - lightsout/segmentation
     params:

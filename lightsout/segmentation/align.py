@@ -19,7 +19,8 @@ OpenCV pixel-centre convention) maps RGB pixels into the thermal image for the w
       OUT/images/<frame_id>.png     # thermal crop (one-band 8-bit)
       OUT/labels/<frame_id>.png     # teacher pseudo-labels in the thermal crop, 255 outside overlap
       OUT/truth/<frame_id>.png      # true thermal labels (crop), when the flight has them
-      OUT/rgb/<frame_id>.png        # the warped RGB crop (for inspection)
+      OUT/rgb/<frame_id>.png        # the warped RGB crop (for inspection, and the teacher's soft
+                                    # labels when the student trains with ``train.distill``)
       OUT/manifest.csv, OUT/homography.json, OUT/summary.json
 
 Config keys (``default_conf``): ``crop_size``, ``ransac_px`` (RANSAC inlier threshold, thermal
@@ -365,13 +366,11 @@ def warp_rgb_to_thermal(
 
 
 @torch.no_grad()
-def predict(
+def predict_probs(
     model: torch.nn.Module, img: np.ndarray, in_channels: int, device: torch.device
-) -> tuple[np.ndarray, np.ndarray]:
-    """Run a model on one image -> (classes (H, W) uint8, confidence (H, W) float32 softmax max).
-
-    The image is padded to a multiple of 16 and the prediction cropped back.
-    """
+) -> torch.Tensor:
+    """Run a model on one image -> its softmax ``(K, H, W)`` float32 (on ``device``); the image
+    is padded to a multiple of 16 and the prediction cropped back."""
     h, w = img.shape[:2]
     H, W = -(-h // 16) * 16, -(-w // 16) * 16
     x = models.to_tensor_image(img, in_channels)[None]
@@ -381,8 +380,17 @@ def predict(
     )
     with autocast:
         logits = model(models.normalize(x.to(device)))
-    prob = torch.softmax(logits.float(), 1)[0, :, :h, :w]
-    conf, cls = prob.max(0)
+    return torch.softmax(logits.float(), 1)[0, :, :h, :w]
+
+
+def predict(
+    model: torch.nn.Module, img: np.ndarray, in_channels: int, device: torch.device
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run a model on one image -> (classes (H, W) uint8, confidence (H, W) float32 softmax max).
+
+    The image is padded to a multiple of 16 and the prediction cropped back (``predict_probs``).
+    """
+    conf, cls = predict_probs(model, img, in_channels, device).max(0)
     return cls.cpu().numpy().astype(np.uint8), conf.cpu().numpy().astype(np.float32)
 
 
@@ -496,6 +504,7 @@ def main(
                 "image": f"images/{fid}.png",
                 "label": f"labels/{fid}.png",
                 "truth": f"truth/{fid}.png" if has_truth else "",
+                "rgb": f"rgb/{fid}.png",
                 "weight": 1.0,
                 "valid_fraction": float(valid.mean()),
             }

@@ -273,7 +273,7 @@ def align_flights(
             align.main(conf, f, teacher, tmp / label, correspondences=per_flight[f], overwrite=True)
         )
         man = pd.read_csv(d / "manifest.csv", dtype={"tile_id": str, "sample_id": str})
-        for col in ("image", "label", "truth"):
+        for col in ("image", "label", "truth", "rgb"):  # paths, relative to the merged folder
             if col in man:
                 man[col] = [f"{label}/{p}" if isinstance(p, str) and p else "" for p in man[col]]
         man["tile_id"] = label + "_" + man["tile_id"].astype(str)

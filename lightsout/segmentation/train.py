@@ -41,7 +41,14 @@ for what its pseudo-labels allow), ``init_checkpoint`` (a lightsout checkpoint o
 architecture to start from, e.g. the student from the teacher; null = from scratch or
 ``model.encoder_weights_path``), ``precision``, ``device`` (``auto``/``cpu``/``cuda``), ``num_workers``, ``num_threads`` (torch CPU threads; 0 =
 torch's default),
-``seed``.
+``seed``, ``distill`` (beyond the paper, off by default: ``teacher``, a 3-channel lightsout
+checkpoint, e.g. the RGB teacher; with it, every training tile of an aligned folder (its
+manifest's ``rgb`` column: the warped RGB crop) is labelled once by the teacher's whole softmax,
+and the loss adds ``weight * T^2`` times the class-weighted mean over labelled pixels of
+KL(teacher || student) at temperature ``T`` = ``temperature`` (Hinton et al.'s soft targets, see
+``distillation_loss``). The hard-label cross-entropy stays. The soft labels are kept in memory as
+uint8 probabilities, ``K`` bytes per tile pixel (2 MB per 512 px tile); ``zoom_range`` is refused
+with it).
 """
 
 from __future__ import annotations
@@ -88,6 +95,7 @@ default_conf = {
     "max_val_tiles": 0,
     "label_column": "label",
     "init_checkpoint": None,
+    "distill": {"teacher": None, "weight": 1.0, "temperature": 2.0},
     "precision": "auto",
     "device": "auto",
     "num_workers": 0,
@@ -180,6 +188,17 @@ class TileDataset(torch.utils.data.Dataset):
             self.table = self.table.iloc[:max_tiles]
         self.split, self.in_channels, self.size = split, in_channels, input_size
         self.augment, self.seed, self.epoch = augment, seed, 0
+        #: per tile, the teacher's softmax as (H, W, K) uint8 (``set_soft_labels``); None = off
+        self.soft: list[np.ndarray] | None = None
+
+    def set_soft_labels(self, soft: list[np.ndarray]) -> None:
+        """Give every tile its soft labels, (H, W, K) uint8 probabilities (x 255) on the tile's
+        pixel grid; training items then carry the matching crop as a third element (K, S, S)."""
+        if len(soft) != len(self):
+            raise ValueError(f"{len(soft)} soft-label maps for {len(self)} tiles")
+        if self.zoom != (1.0, 1.0):
+            raise ConfigError("train.distill cannot be combined with train.zoom_range")
+        self.soft = soft
 
     def __len__(self) -> int:
         return len(self.table)
@@ -200,24 +219,41 @@ class TileDataset(torch.utils.data.Dataset):
             img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         return img, lab
 
-    def __getitem__(self, key: int | tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    def __getitem__(self, key: int | tuple[int, int]) -> tuple[torch.Tensor, ...]:
         """``key``: a tile index, or ``(draw, tile)`` from ``ShardedWeightedSampler`` (the crop and
-        augmentation of a training item are seeded by ``(seed, epoch, draw)``)."""
+        augmentation of a training item are seeded by ``(seed, epoch, draw)``). Training items
+        with soft labels (``set_soft_labels``) carry their crop of them, (K, S, S) uint8."""
         draw, i = key if isinstance(key, tuple) else (key, key)
         img, lab = self.read(i)
+        soft = None
         if self.split == "train":
             rng = np.random.default_rng((self.seed, self.epoch, draw))
-            if self.zoom == (1.0, 1.0) or not self.augment:  # no draw: crops as before zoom_range
+            if self.soft is not None:
+                soft = self.soft[i]
+                if soft.shape[:2] != lab.shape:
+                    raise ValueError(
+                        f"tile {self.table.tile_id[i]}: soft labels {soft.shape[:2]} "
+                        f"!= labels {lab.shape}"
+                    )
+                # the soft labels ride along as extra channels: the same crop, rotation and flip
+                two_d = img.ndim == 2
+                stacked, lab = _random_crop(np.dstack([img, soft]), lab, self.size, rng)
+                img, soft = stacked[..., : -soft.shape[2]], stacked[..., -soft.shape[2] :]
+                img = img[..., 0] if two_d else img
+            elif self.zoom == (1.0, 1.0) or not self.augment:  # no draw: crops as before zoom_range
                 img, lab = _random_crop(img, lab, self.size, rng)
             else:
                 img, lab = _random_zoom_crop(img, lab, self.size, rng, self.zoom)
             if self.augment:
-                img, lab = _augment(img, lab, rng)
+                img, lab, soft = _augment(img, lab, rng, soft)
                 img = _remap_intensity(img, rng, self.invert_prob, self.gamma_max)
         else:
             img, lab = _pad16(img, lab)
         x = models.to_tensor_image(img, self.in_channels)
-        return x, torch.from_numpy(lab.astype(np.int64))
+        y = torch.from_numpy(lab.astype(np.int64))
+        if soft is None:
+            return x, y
+        return x, y, torch.from_numpy(np.ascontiguousarray(soft.transpose(2, 0, 1)))
 
 
 def _random_crop(img: np.ndarray, lab: np.ndarray, size: int, rng: np.random.Generator):
@@ -244,14 +280,22 @@ def _random_zoom_crop(
     return img, lab
 
 
-def _augment(img: np.ndarray, lab: np.ndarray, rng: np.random.Generator):
+def _augment(
+    img: np.ndarray, lab: np.ndarray, rng: np.random.Generator, soft: np.ndarray | None = None
+):
+    """Rotate by k x 90 deg, flip, and jitter the gain and offset of ``img``; ``soft`` (H, W, K),
+    if given, takes the same rotation and flip. Returns ``(img, lab, soft)``."""
     k = int(rng.integers(0, 4))
     img, lab = np.rot90(img, k, (0, 1)), np.rot90(lab, k, (0, 1))
-    if rng.random() < 0.5:
+    flip = rng.random() < 0.5
+    if flip:
         img, lab = img[:, ::-1], lab[:, ::-1]
+    if soft is not None:
+        soft = np.rot90(soft, k, (0, 1))
+        soft = np.ascontiguousarray(soft[:, ::-1] if flip else soft)
     gain, offset = rng.uniform(0.8, 1.2), rng.uniform(-20, 20)
     img = (img.astype(np.float32) * gain + offset).clip(0, 255).astype(np.uint8)
-    return np.ascontiguousarray(img), np.ascontiguousarray(lab)
+    return np.ascontiguousarray(img), np.ascontiguousarray(lab), soft
 
 
 def _remap_intensity(
@@ -283,6 +327,75 @@ def _pad16(img: np.ndarray, lab: np.ndarray):
     h, w = lab.shape
     H, W = -(-h // 16) * 16, -(-w // 16) * 16
     return (img, lab) if (H, W) == (h, w) else _pad_to(img, lab, H, W)
+
+
+def distillation_loss(
+    logits: torch.Tensor,
+    soft: torch.Tensor,
+    labels: torch.Tensor,
+    weight: torch.Tensor,
+    temperature: float,
+) -> torch.Tensor:
+    """The soft-target term: class-weighted mean over labelled pixels of KL(teacher || student).
+
+    Args:
+        logits: (B, K, S, S) student logits.
+        soft: (B, K, S, S) the teacher's probabilities, uint8 (x 255) or float in [0, 1].
+        labels: (B, S, S) hard labels; ``IGNORE`` pixels (outside the RGB overlap) do not count.
+        weight: (K,) class weights, taken at each pixel's hard label (as the cross-entropy's).
+        temperature: T; both distributions are softened to ``softmax(z / T)``. The teacher's
+            softened distribution is ``p^(1/T)`` renormalised, exactly ``softmax(log p / T)``;
+            its probabilities are floored at half a quantisation step (0.5 / 255).
+
+    Returns:
+        The scalar ``sum_i w_i KL_i / sum_i w_i`` (not yet multiplied by ``T^2``); NaN where no
+        pixel is labelled, as ``F.cross_entropy`` gives.
+    """
+    if temperature <= 0:
+        raise ConfigError(f"train.distill.temperature must be > 0, got {temperature}")
+    q = soft.float() / 255.0 if soft.dtype == torch.uint8 else soft.float()
+    log_t = torch.log_softmax(torch.log(q.clamp_min(0.5 / 255.0)) / temperature, 1)
+    log_s = torch.log_softmax(logits.float() / temperature, 1)
+    kl = (log_t.exp() * (log_t - log_s)).sum(1)  # (B, S, S)
+    valid = labels != tx.IGNORE
+    w = weight.to(kl.device)[labels.clamp(0, weight.numel() - 1)] * valid
+    return (kl * w).sum() / w.sum()
+
+
+@torch.no_grad()
+def teacher_soft_labels(ds: TileDataset, teacher: str | Path, device: torch.device) -> list:
+    """The teacher's softmax on each tile's RGB crop (the manifest's ``rgb`` column), as (H, W, K)
+    uint8 probabilities (x 255, rounded) on the tile's pixel grid.
+
+    Raises:
+        ConfigError: the folder has no ``rgb`` column (an aligned folder from before it, or an
+            aggregated one: re-run ``lightsout align``), or ``teacher`` is not a 3-channel model.
+        OSError: an RGB crop cannot be read or its size differs from its label's.
+    """
+    from .align import predict_probs  # align imports models; train is imported by align's users
+
+    if "rgb" not in ds.table.columns:
+        raise ConfigError(
+            f"{ds.root / 'manifest.csv'}: no 'rgb' column for train.distill (the warped RGB crops "
+            "of an aligned folder); rebuild the folder with `lightsout align`"
+        )
+    model, tconf = models.load_checkpoint(teacher, device)
+    if tconf["model"]["in_channels"] != 3:
+        raise ConfigError(f"train.distill.teacher {teacher}: not an RGB (3-channel) model")
+    out = []
+    for i in range(len(ds)):
+        row = ds.table.iloc[i]
+        path = ds.root / str(row.rgb)
+        rgb = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        lab = ds.read(i)[1]
+        if rgb is None or rgb.shape[:2] != lab.shape:
+            raise OSError(
+                f"{ds.root / 'manifest.csv'}: tile {row.tile_id}: RGB crop {path} unreadable or "
+                f"not the size of its labels {lab.shape}"
+            )
+        prob = predict_probs(model, cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB), 3, device)
+        out.append((prob.permute(1, 2, 0).cpu().numpy() * 255 + 0.5).astype(np.uint8))
+    return out
 
 
 def class_weights(ds: TileDataset, how: str, max_weight: float) -> torch.Tensor:
@@ -503,6 +616,19 @@ def _main(
         raise ValueError(
             f"{data_dir}: train ({len(train_ds)}) and val ({len(val_ds)}) tiles must both be non-empty"
         )
+    kd = conf["distill"]
+    if kd["teacher"]:
+        t_kd = time.perf_counter()
+        train_ds.set_soft_labels(teacher_soft_labels(train_ds, kd["teacher"], device))
+        if rank == 0:
+            logger.info(
+                "train: soft labels of %d tiles from %s in %.1f s (weight %g, T %g)",
+                len(train_ds),
+                kd["teacher"],
+                time.perf_counter() - t_kd,
+                kd["weight"],
+                kd["temperature"],
+            )
     weights = (
         train_ds.table["weight"].to_numpy(float)
         if conf["weighted_sampling"]
@@ -573,7 +699,7 @@ def _main(
             conf["seed"] * 1000003 + epoch + 1
         )  # dropout: a resumed run matches a straight one
         net.train()
-        t0, seen, loss_sum = time.perf_counter(), 0, 0.0
+        t0, seen, loss_sum, kd_sum = time.perf_counter(), 0, 0.0, 0.0
         bar = tqdm(
             train_loader,
             desc=f"epoch {epoch + 1}/{conf['epochs']}",
@@ -581,16 +707,20 @@ def _main(
             disable=rank != 0,
             leave=False,
         )
-        for i, (x, y) in enumerate(bar):
+        for i, batch in enumerate(bar):
             step = epoch * steps_per_epoch + i
             for group in opt.param_groups:
                 group["lr"] = conf["lr"] * lr_factor(
                     conf["lr_schedule"], step, total_steps, conf["warmup_fraction"]
                 )
-            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+            x, y = batch[0].to(device, non_blocking=True), batch[1].to(device, non_blocking=True)
             with _autocast(conf, device):
                 logits = net(models.normalize(x))
             loss = F.cross_entropy(logits.float(), y, weight=cw_d, ignore_index=tx.IGNORE)
+            if len(batch) == 3:  # soft labels (train.distill)
+                t = float(kd["temperature"])
+                kd_loss = distillation_loss(logits, batch[2].to(device), y, cw_d, t)
+                loss = loss + float(kd["weight"]) * t * t * kd_loss
             if not torch.isfinite(loss):
                 if (y != tx.IGNORE).any():
                     raise FloatingPointError(f"train: non-finite loss at epoch {epoch + 1}")
@@ -602,6 +732,8 @@ def _main(
             seen += x.shape[0]
             loss_value = float(loss.detach())
             loss_sum += loss_value * x.shape[0]
+            if len(batch) == 3:
+                kd_sum += float(kd_loss.detach()) * x.shape[0]
             bar.set_postfix(loss=f"{loss_value:.3f}")
         dt = time.perf_counter() - t0
         t_val = time.perf_counter()
@@ -612,6 +744,7 @@ def _main(
         rec = {
             "epoch": epoch + 1,
             "loss": loss_sum / max(1, seen),
+            **({"kd_loss": kd_sum / max(1, seen)} if kd["teacher"] else {}),
             "val_miou": miou,
             "val_pixel_accuracy": sc["pixel_accuracy"],
             "images_per_s": seen * world / dt if dt else None,

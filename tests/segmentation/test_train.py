@@ -362,3 +362,121 @@ def test_ddp_two_ranks_on_cpu(data, tmp_path):
     hist = json.loads((tmp_path / "ddp/history.json").read_text())
     assert len(hist) == 1 and np.isfinite(hist[0]["loss"])
     models.load_checkpoint(tmp_path / "ddp/best.pt")
+
+
+def _kd_folder(agg, root):
+    """The aggregated tiles as an aligned folder: each tile's own RGB image is its ``rgb`` crop."""
+    import shutil
+
+    import pandas as pd
+
+    out = root / "kd_agg"
+    if not out.exists():
+        shutil.copytree(agg, out)
+        man = pd.read_csv(out / "manifest.csv")
+        man["rgb"] = man["image"]
+        man.to_csv(out / "manifest.csv", index=False)
+    return out
+
+
+class TestDistill:
+    def test_loss_matches_a_per_pixel_reference(self):
+        # KL(teacher || student) at temperature T, weighted by the hard label's class weight and
+        # averaged over the labelled pixels, written out pixel by pixel in numpy
+        rng = np.random.default_rng(0)
+        K, T = tx.NUM_CLASSES, 2.0
+        logits = torch.tensor(rng.normal(0, 2, (2, K, 3, 4)), dtype=torch.float32)
+        p = rng.dirichlet(np.ones(K) * 0.5, (2, 3, 4)).transpose(0, 3, 1, 2)
+        soft = torch.tensor(np.round(p * 255), dtype=torch.uint8)
+        labels = torch.tensor(rng.integers(0, K, (2, 3, 4)))
+        labels[0, 0, :2] = tx.IGNORE
+        w = torch.tensor(rng.uniform(0.5, 3.0, K), dtype=torch.float32)
+        got = float(train.distillation_loss(logits, soft, labels, w, T))
+        num = den = 0.0
+        for b in range(2):
+            for i in range(3):
+                for j in range(4):
+                    y = int(labels[b, i, j])
+                    if y == tx.IGNORE:
+                        continue
+                    q = np.maximum(soft[b, :, i, j].numpy() / 255.0, 0.5 / 255.0) ** (1 / T)
+                    q /= q.sum()
+                    z = logits[b, :, i, j].double().numpy() / T
+                    log_s = z - z.max() - np.log(np.exp(z - z.max()).sum())
+                    num += float(w[y]) * float((q * (np.log(q) - log_s)).sum())
+                    den += float(w[y])
+        assert got == pytest.approx(num / den, rel=1e-5)
+        # zero where the student already is the teacher; NaN with no labelled pixel, as CE
+        same = torch.log(soft.float().clamp_min(0.5) / 255.0)
+        assert float(train.distillation_loss(same, soft, labels, w, T)) == pytest.approx(
+            0, abs=1e-6
+        )
+        none = torch.full_like(labels, tx.IGNORE)
+        assert np.isnan(float(train.distillation_loss(logits, soft, none, w, T)))
+        with pytest.raises(ConfigError, match="temperature"):
+            train.distillation_loss(logits, soft, labels, w, 0.0)
+
+    def test_soft_labels_follow_the_crop_and_leave_it_unchanged(self, data):
+        # one-hot soft labels of the tile's own labels: after any crop, rotation and flip their
+        # argmax is still the label, and image and label crops are those without soft labels
+        ds = train.TileDataset(data[2], "train", 1, 32, True)
+        plain = train.TileDataset(data[2], "train", 1, 32, True)
+        onehot = []
+        for i in range(len(ds)):
+            lab = ds.read(i)[1]
+            onehot.append(np.eye(tx.NUM_CLASSES, dtype=np.uint8)[np.minimum(lab, 7)] * 255)
+        ds.set_soft_labels(onehot)
+        for d in range(6):
+            x, y, s = ds[(d, d % len(ds))]
+            x0, y0 = plain[(d, d % len(ds))]
+            assert torch.equal(x, x0) and torch.equal(y, y0)
+            assert s.shape == (tx.NUM_CLASSES, 32, 32) and s.dtype == torch.uint8
+            keep = y != tx.IGNORE
+            assert keep.any() and torch.equal(s.argmax(0)[keep], y[keep])
+        with pytest.raises(ValueError, match="soft-label maps"):
+            ds.set_soft_labels(onehot[:1])
+        zoomed = train.TileDataset(data[2], "train", 1, 32, True, zoom_range=[1.0, 2.0])
+        with pytest.raises(ConfigError, match="zoom_range"):
+            zoomed.set_soft_labels(onehot)
+
+    def test_teacher_soft_labels_are_the_teachers_prediction(self, trained, data, tmp_path):
+        from lightsout.segmentation.align import predict
+
+        folder = _kd_folder(data[2], data[0])
+        ds = train.TileDataset(folder, "train", 1, 32, True)
+        soft = train.teacher_soft_labels(ds, trained, torch.device("cpu"))
+        model, _ = models.load_checkpoint(trained)
+        for i in range(len(ds)):
+            rgb = cv2.cvtColor(cv2.imread(str(folder / ds.table.rgb[i])), cv2.COLOR_BGR2RGB)
+            cls, conf = predict(model, rgb, 3, torch.device("cpu"))
+            assert soft[i].shape == (*cls.shape, tx.NUM_CLASSES)
+            agree = soft[i].argmax(2) == cls  # quantisation may swap a near tie
+            assert agree.mean() > 0.99
+            np.testing.assert_allclose(soft[i].max(2) / 255.0, conf, atol=0.5 / 255 + 1e-6)
+        # the aggregated folder has no rgb column; a one-channel model is no RGB teacher
+        with pytest.raises(ConfigError, match="'rgb' column"):
+            train.teacher_soft_labels(
+                train.TileDataset(data[2], "train", 1, 32, True), trained, torch.device("cpu")
+            )
+        grey = train.main(
+            dict(TINY, epochs=1, samples_per_epoch=4, model=dict(TINY["model"], in_channels=1)),
+            folder,
+            tmp_path / "grey",
+        )
+        with pytest.raises(ConfigError, match="3-channel"):
+            train.teacher_soft_labels(ds, grey, torch.device("cpu"))
+
+    def test_student_trains_with_soft_labels(self, trained, data, tmp_path):
+        folder = _kd_folder(data[2], data[0])
+        conf = dict(
+            TINY,
+            epochs=2,
+            model=dict(TINY["model"], in_channels=1),
+            distill={"teacher": str(trained), "weight": 1.0, "temperature": 2.0},
+        )
+        best = train.main(conf, folder, tmp_path / "kd")
+        hist = json.loads((best.parent / "history.json").read_text())
+        assert all(np.isfinite(h["kd_loss"]) and h["kd_loss"] >= 0 for h in hist)
+        assert hist[-1]["kd_loss"] < hist[0]["kd_loss"]  # it learns the teacher's distribution
+        with pytest.raises(ConfigError, match="zoom_range"):
+            train.main(dict(conf, zoom_range=[1.0, 2.0]), folder, tmp_path / "kd_zoom")

@@ -212,3 +212,49 @@ def test_saved_pairs_reproduce_the_fit_and_the_recordings_hold_them(site, stages
         assert f"/align/city/{e}" in ents, sorted(ents)
     ents = read_entities(record_dataset(tmp_path / "agg.rrd", stages["agg"]))
     assert {"/tiles/twin/image", "/tiles/twin/labels", "/classes/twin"} <= set(ents)
+
+
+def test_merged_aligned_folder_resolves_every_path(site, stages, tmp_path):
+    # the align stage merges the flights' folders: every path column, the RGB crops the student
+    # distils from among them, must resolve under the merged folder
+    from lightsout.segmentation import stage
+
+    out = tmp_path / "aligned"
+    stage.align_flights(
+        {"crop_size": 512}, [str(site / "flights/day_pairs")], stages["teacher"], out
+    )
+    man = aggregate.read_manifest(out)
+    for col in ("image", "label", "truth", "rgb"):
+        assert all((out / p).is_file() for p in man[col]), col
+    assert man.rgb.str.contains("/rgb/").all()
+
+
+def test_student_soft_labels_are_the_teachers_pseudo_labels(site, stages, tmp_path):
+    # the soft labels come from the teacher on the saved RGB crop: their argmax is the align
+    # stage's pseudo-label, taken from the same teacher on the warped frame, wherever it labelled
+    man = aggregate.read_manifest(stages["aligned"])
+    fl = read_flight(site / "flights/day_pairs")
+    hom = json.loads((stages["aligned"] / "homography.json").read_text())
+    cam_t = fl.cameras["thermal"]
+    ds = train.TileDataset(stages["aligned"], "train", 1, 64, True)
+    soft = train.teacher_soft_labels(ds, stages["teacher"], torch.device("cpu"))
+    for i, row in enumerate(ds.table.itertuples()):
+        warped, _ = align.warp_rgb_to_thermal(
+            cv2.imread(str(fl.image_path("rgb", row.tile_id))),
+            np.array(hom["H_T_from_R"]),
+            (cam_t.width, cam_t.height),
+            512,
+        )
+        np.testing.assert_array_equal(cv2.imread(str(stages["aligned"] / row.rgb)), warped)
+        pseudo = cv2.imread(str(stages["aligned"] / row.label), cv2.IMREAD_UNCHANGED)
+        keep = pseudo != tx.IGNORE
+        assert (soft[i].argmax(2)[keep] == pseudo[keep]).mean() > 0.99  # but quantised near-ties
+    assert len(man[man.split == "train"]) == len(soft)
+    conf = {
+        **TINY,
+        "model": {**TINY["model"], "in_channels": 1},
+        "distill": {"teacher": str(stages["teacher"])},
+    }
+    best = train.main(conf, stages["aligned"], tmp_path / "student_kd")
+    hist = json.loads((best.parent / "history.json").read_text())
+    assert np.isfinite(hist[0]["kd_loss"]) and hist[0]["kd_loss"] > 0
