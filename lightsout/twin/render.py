@@ -15,7 +15,10 @@ where ``g`` is the solar forcing (sunrise to sunset) low-pass filtered with the 
 inertia ``tau`` and normalised to 1 at 15:00 and 0 at 23:00, so ``dT_day``/``dT_night`` are the
 afternoon and late-night contrasts and ``tau`` sets how fast a surface follows the sun (grass fast,
 pavement and water slowly). Surfaces in shadow at the time of a day flight lose part of their solar
-gain. The sensor sees the radiance ``eps * T^4 + (1 - eps) * T_sky^4`` (a cold clear sky mirrored by
+gain. Foliage (tree crowns and shrubs) also carries ``foliage_texture_K``: a leaf-cluster texture
+whose amplitude goes from its day value to its night value with the foliage's own ``g`` (by day
+sunlit and self-shaded leaves of one crown differ by kelvins; at night the crown is near the air
+temperature and varies less), so a crown is mottled where a lawn of the same mean is smooth. The sensor sees the radiance ``eps * T^4 + (1 - eps) * T_sky^4`` (a cold clear sky mirrored by
 low-emissivity metal), blurred by the optics, with NETD noise, fixed-pattern column and pixel noise,
 vignetting ("narcissus") and automatic gain control to 8 bits (1st-99th percentile stretch) or 16
 bits (centi-kelvin counts).
@@ -67,6 +70,10 @@ THERMAL_DEFAULTS = {
     "shadow_loss": 0.55,  # fraction of solar gain lost in shadow
     "warm_engine_K": 12.0,  # a recently driven vehicle's extra warmth at night
     "texture_K": 0.35,  # within-surface variation, in units of the material's sigma_K
+    # leaf-cluster texture of tree crowns and shrubs, peak amplitude (K) [by day, at night]; the
+    # crowns are the paper's easiest thermal class (77.6% IoU), mottled by sunlit and shaded
+    # leaves, where [0, 0] left them smoother than lawn (docs/twin.md, "Foliage texture")
+    "foliage_texture_K": [4.0, 1.0],
     "blur_px": 0.8,  # optical PSF sigma at 640x512
     "netd_K": 0.05,  # NETD of the H20T: <= 50 mK
     "fpn_column_K": 0.08,
@@ -252,6 +259,16 @@ def render_rgb(
 
 
 MATERIALS_INDEX = {m.name: i for i, m in enumerate(MATERIALS)}
+_FOLIAGE = [MATERIALS_INDEX["tree_leaf"], MATERIALS_INDEX["shrub"]]
+
+
+def _foliage_amplitudes(conf: dict) -> tuple[float, float]:
+    amps = conf["foliage_texture_K"]
+    if len(amps) != 2 or min(amps) < 0:
+        raise ValueError(
+            f"thermal.foliage_texture_K must be [day, night] amplitudes >= 0 K, got {amps}"
+        )
+    return float(amps[0]), float(amps[1])
 
 
 def _vignette(camera: Camera, strength: float) -> np.ndarray:
@@ -284,6 +301,13 @@ def surface_temperature(
     dT += _SIGMA[mat] * math.sqrt(3) * (2 * u - 1)  # between-object spread, std = sigma_K
     tex = _texture(world, hit, 5)
     dT += conf["texture_K"] * _SIGMA[mat] * 2 * (tex - 0.5) * 2
+    leaf = np.isin(mat, _FOLIAGE)
+    day_k, night_k = _foliage_amplitudes(conf)
+    if leaf.any() and (day_k or night_k):
+        sun_share = np.clip(g[leaf], 0, 1)
+        amp = night_k + (day_k - night_k) * sun_share
+        leaf_hit = {k: hit[k][leaf] for k in ("point", "normal", "material")}
+        dT[leaf] += amp * 2 * (_texture(world, leaf_hit, 7) - 0.5)  # in [-amp, amp)
     # vehicles that have been driven recently carry warm engines and tyres
     veh = np.isin(mat, [MATERIALS_INDEX["car_body"], MATERIALS_INDEX["car_glass"]])
     if veh.any():

@@ -215,6 +215,33 @@ class TestThermalPhysics:
         }  # fmt: skip
         return float(np.mean(surface_temperature(world, hit, time_h, dict(THERMAL_DEFAULTS), None)))
 
+    def test_foliage_is_mottled_by_day_and_less_at_night(self, tiny_site):
+        # one crown (one object key) over a 20 m patch: its spread is the texture alone
+        world = World(load_site(tiny_site), night=False)
+        n = 4000
+        xy = np.random.default_rng(1).uniform(0, 20, (n, 2))
+
+        def temps(material, time_h, amps):
+            hit = {
+                "t": np.ones(n), "point": np.c_[xy, np.full(n, 8.0)], "normal": np.tile([0.0, 0, 1], (n, 1)),
+                "material": np.full(n, MATERIAL_ID[material], np.uint8), "key": np.full(n, 1_000_000),
+            }  # fmt: skip
+            conf = dict(THERMAL_DEFAULTS, foliage_texture_K=amps)
+            return surface_temperature(world, hit, time_h, conf, None)
+
+        on, off = THERMAL_DEFAULTS["foliage_texture_K"], [0.0, 0.0]
+        day_on, day_off = temps("tree_leaf", 14.0, on), temps("tree_leaf", 14.0, off)
+        night_on, night_off = temps("tree_leaf", 23.5, on), temps("tree_leaf", 23.5, off)
+        assert day_on.std() > 3 * day_off.std() and night_on.std() > 1.5 * night_off.std()
+        assert night_on.std() < 0.6 * day_on.std()  # the sun's share of the mottling goes at night
+        assert np.abs(day_on - day_off).max() <= on[0] + 1e-4  # within the peak amplitude
+        assert abs(day_on.mean() - day_off.mean()) < 0.25 * day_on.std()  # about zero-mean
+        assert temps("shrub", 14.0, on).std() > 2 * temps("shrub", 14.0, off).std()  # foliage too
+        np.testing.assert_array_equal(temps("lawn", 14.0, on), temps("lawn", 14.0, off))
+        for bad in ([1.0], [-1.0, 0.0]):
+            with pytest.raises(ValueError, match="foliage_texture_K"):
+                temps("tree_leaf", 14.0, bad)
+
     def test_documented_directions(self, tiny_site):
         site = load_site(tiny_site)
         day, night = 15.0, 23.0
