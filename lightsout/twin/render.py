@@ -18,7 +18,8 @@ pavement and water slowly). Surfaces in shadow at the time of a day flight lose 
 gain. Foliage (tree crowns and shrubs) also carries ``foliage_texture_K``: a leaf-cluster texture
 whose amplitude goes from its day value to its night value with the foliage's own ``g`` (by day
 sunlit and self-shaded leaves of one crown differ by kelvins; at night the crown is near the air
-temperature and varies less), so a crown is mottled where a lawn of the same mean is smooth. The sensor sees the radiance ``eps * T^4 + (1 - eps) * T_sky^4`` (a cold clear sky mirrored by
+temperature and varies less), so a crown is mottled where a lawn of the same mean is smooth.
+The sensor sees the radiance ``eps * T^4 + (1 - eps) * T_sky^4`` (a cold clear sky mirrored by
 low-emissivity metal), blurred by the optics, with NETD noise, fixed-pattern column and pixel noise,
 vignetting ("narcissus") and automatic gain control to 8 bits (1st-99th percentile stretch) or 16
 bits (centi-kelvin counts).
