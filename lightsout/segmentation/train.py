@@ -71,6 +71,7 @@ from ..config import ConfigError, conf_digest, merge_conf
 from ..threads import torch_threads
 from . import metrics, models
 from .aggregate import read_manifest
+from .align import predict_probs
 from .nets import check_input_scale
 
 logger = logging.getLogger(__name__)
@@ -372,8 +373,6 @@ def teacher_soft_labels(ds: TileDataset, teacher: str | Path, device: torch.devi
             aggregated one: re-run ``lightsout align``), or ``teacher`` is not a 3-channel model.
         OSError: an RGB crop cannot be read or its size differs from its label's.
     """
-    from .align import predict_probs  # align imports models; train is imported by align's users
-
     if "rgb" not in ds.table.columns:
         raise ConfigError(
             f"{ds.root / 'manifest.csv'}: no 'rgb' column for train.distill (the warped RGB crops "
