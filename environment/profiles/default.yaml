@@ -33,7 +33,7 @@ reconstruct:
   conf: {}
   # cell_m 1.0: the library's 0.5 m meets the map's 10% kept-fraction target on every site (2.7-7.2%
   # kept, against 5.2-14.4% here) but adds about 9 minutes and did not make the tracks better
-  # (session 23, docs/mapping.md, "A finer cloud")
+  # (session 23, docs/mapping.md, "A finer cloud"; 0.7 m: about a minute more, city 10.2% kept)
   dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
   # terrain.enabled (session 21): tree and building points on the ground take their next-voted
