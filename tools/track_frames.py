@@ -74,9 +74,9 @@ def main() -> None:
 
 
 def used_fixes(m: pd.DataFrame) -> str:
-    """The fixes the filter used (accepted, confirmed, re-acquired): their mean error vector, RMS
+    """The fixes the filter used (accepted, confirmed, re-acquired, reverted): their mean error vector, RMS
     and the lag-1 autocorrelation of their errors per axis, in frame order (one line)."""
-    used = m.decision.isin(["accepted", "confirmed", "reacquired"]).to_numpy()
+    used = m.decision.isin(["accepted", "confirmed", "reacquired", "reverted"]).to_numpy()
     e = np.stack([m.fix_x_m - m.x_m_true, m.fix_y_m - m.y_m_true], 1)[used]
     if len(e) < 3:
         return f"fixes used: {len(e)}"

@@ -14,8 +14,9 @@ those pairs as a training set in the aligned set's layout (``lightsout.segmentat
     OUT/manifest.csv            tile_id, source, sample_id, split, image, label, truth, weight, ...
     OUT/summary.json            conf, frames used and why the others were not, label quality
 
-Frames are used where the filter took the frame's fix (decision ``accepted``, ``confirmed`` or
-``reacquired``) and its 1-sigma after the update is at most ``max_sigma_m``; ``pose_source:
+Frames are used where the filter took the frame's fix (decision ``accepted``, ``confirmed``,
+``reacquired`` or ``reverted``), kept it (a later ``reverted`` undoes the fix taken just before
+it), and its 1-sigma after the update is at most ``max_sigma_m``; ``pose_source:
 truth`` uses every frame at its true position instead (a flight flown with GNSS, or an upper
 bound). The attitude and height are always the onboard ones.
 No truth enters the labels in the default; it is read only to score them.
@@ -56,7 +57,7 @@ default_conf: dict = {
 }
 
 #: the filter decisions that mean "the filter took this frame's fix" (``lightsout.tracking.filter``)
-TAKEN = ("accepted", "confirmed", "reacquired")
+TAKEN = ("accepted", "confirmed", "reacquired", "reverted")
 TRACK_COLUMNS = ["frame_id", "x_m", "y_m", "sigma_m", "decision"]
 
 
@@ -80,14 +81,22 @@ def read_track(path: str | Path) -> pd.DataFrame:
 
 def select_frames(track: pd.DataFrame, max_sigma_m: float) -> tuple[pd.DataFrame, dict]:
     """The rows whose fix the filter took with 1-sigma <= ``max_sigma_m``, and why others are out."""
-    taken = track.decision.isin(TAKEN).to_numpy()
+    decision = track.decision.to_numpy()
+    taken = np.isin(decision, TAKEN)
+    # a ``reverted`` fix undid the latest fix taken before it: that frame's pose was wrong
+    undone = np.zeros(len(track), bool)
+    for k in np.flatnonzero(decision == "reverted"):
+        before = np.flatnonzero(taken[:k])
+        if before.size:
+            undone[before[-1]] = True
     finite = np.isfinite(track[["x_m", "y_m", "sigma_m"]].to_numpy(float)).all(1)
     tight = finite & (track.sigma_m.to_numpy(float) <= max_sigma_m)
     reasons = {
         "fix_not_taken": int((~taken).sum()),
-        "sigma_above_max": int((taken & ~tight).sum()),
+        "fix_reverted": int((taken & undone).sum()),
+        "sigma_above_max": int((taken & ~undone & ~tight).sum()),
     }
-    return track[taken & tight].reset_index(drop=True), reasons
+    return track[taken & ~undone & tight].reset_index(drop=True), reasons
 
 
 def main(

@@ -74,6 +74,21 @@ pull the track, as in reacquisition; an error within ``confirm_sigma`` sigmas of
 indistinguishable from the prior's own error with one fix and is accepted. ``confirm_sigma: 0``
 turns the rule off.
 
+Reverting the latest accepted fix
+---------------------------------
+A wrong fix close enough to the prediction passes the gate (3-6 m off, measured on the twin's
+closed loops, docs/tracking.md "Session 23"), and a fix is far more precise than the prediction,
+so the state moves most of the way to it; the good fixes that follow are then gated against the
+now tight covariance until re-acquisition. With ``revert_window`` > 0 the filter keeps, for that
+many frames after each accepted fix, the state it would have without that fix (propagated with
+the same odometry). A fix that fails the gate but lies within ``revert_nis`` (chi-square, 2 dof;
+5.99 is its 0.95 quantile) of that alternative is a vote of the odometry for the new fix against
+the old: the filter goes back to the alternative and applies the new fix (decision
+``reverted``). The old fix's frame keeps its decision ``accepted`` (it was taken in flight); with
+``record`` the frames since it are rewritten as the alternative track's, so the smoother treats
+the old fix as never taken. The price: a right fix followed by a wrong one that happens to agree
+with the track before it is undone; the next fixes then decide as usual.
+
 Track status and search radius
 ------------------------------
 ``track_status`` is ``tracking`` after an accepted fix, ``coasting`` while fewer than
@@ -123,6 +138,8 @@ Configuration keys (``default_conf``)
 ``confirm_sigma``       while unanchored, fixes further than this many sigmas from the prediction
                         wait for a consistent second fix (0 = never).
 ``confirm_window``      held fixes kept while waiting (the newest).
+``revert_window``       frames after an accepted fix in which a gated fix may revert it (0 = never).
+``revert_nis``          how well that fix must agree with the track without the reverted one.
 ``radius_k``, ``radius_growth_per_reject``, ``radius_min_m``, ``radius_max_m``: the search radius.
 """
 
@@ -152,6 +169,7 @@ DECISIONS = (
     "no_fix",
     "held",
     "confirmed",
+    "reverted",
 )
 #: Track statuses.
 TRACK_STATUSES = ("tracking", "coasting", "dead_reckoning")
@@ -177,6 +195,8 @@ default_conf: dict[str, Any] = {
     "reacquire_n": 6,
     "confirm_sigma": 2.0,
     "confirm_window": 5,
+    "revert_window": 0,
+    "revert_nis": 5.99,
     "radius_k": 3.0,
     "radius_growth_per_reject": 0.25,
     "radius_min_m": 10.0,
@@ -315,6 +335,10 @@ class FixFusionFilter:
         # the same for fixes held for confirmation while unanchored
         self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._anchored = False
+        # the state before the latest accepted fix, propagated for ``revert_window`` frames, and
+        # its frames as a recording filter would have kept them (the steps a revert puts back)
+        self._alt: tuple[np.ndarray, np.ndarray] | None = None
+        self._alt_steps: list[FilterStep] = []
         self.counts = dict.fromkeys(DECISIONS, 0)
 
     # ---------------------------------------------------------------- state
@@ -337,6 +361,8 @@ class FixFusionFilter:
         self._rejected = []
         self._held = []
         self._anchored = False
+        self._alt = None
+        self._alt_steps = []
         self._record_step(None)
 
     def _record_step(self, F: np.ndarray | None) -> None:
@@ -402,6 +428,35 @@ class FixFusionFilter:
         )
         return float(np.clip(r, c["radius_min_m"], c["radius_max_m"]))
 
+    def _propagate(
+        self, x: np.ndarray, P: np.ndarray, d: np.ndarray, dt_s: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One prediction step of state ``x`` and covariance ``P``; returns them and ``F``."""
+        c = self.conf
+        x = x.copy()
+        dist = float(np.linalg.norm(d))
+        F = np.eye(self.n_state)
+        if c["vio_drift_states"]:
+            x[:2] = x[:2] + d + dist * x[2:]
+            F[:2, 2:] = dist * np.eye(2)
+        elif c["vio_bias_states"]:
+            psi, s = x[2], x[3]
+            R = _rot(psi)
+            dR = np.array([[-math.sin(psi), -math.cos(psi)], [math.cos(psi), -math.sin(psi)]])
+            x[:2] = x[:2] + (1.0 + s) * R @ d
+            F[:2, 2] = (1.0 + s) * dR @ d
+            F[:2, 3] = R @ d
+        else:
+            x[:2] = x[:2] + d
+        Q = np.zeros((self.n_state, self.n_state))
+        Q[:2, :2] = np.eye(2) * ((c["drift_per_m"] * dist) ** 2 + c["drift_var_per_s"] * dt_s)
+        if c["vio_bias_states"]:
+            Q[2, 2] = (math.radians(c["psi_rw_deg_per_m"]) ** 2) * dist
+            Q[3, 3] = (c["scale_rw_per_m"] ** 2) * dist
+        elif c["vio_drift_states"]:
+            Q[2:, 2:] = np.eye(2) * c["drift_rate_rw_per_m"] ** 2 * dist
+        return x, F @ P @ F.T + Q, F
+
     # ---------------------------------------------------------------- predict
     def predict(self, increment_xy: np.ndarray, dt_s: float = 0.0) -> tuple[np.ndarray, float]:
         """Propagate with one odometry increment.
@@ -421,28 +476,14 @@ class FixFusionFilter:
         if not dt_s >= 0.0:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
         c = self.conf
-        dist = float(np.linalg.norm(d))
-        F = np.eye(self.n_state)
-        if c["vio_drift_states"]:
-            self.x[:2] = self.x[:2] + d + dist * self.x[2:]
-            F[:2, 2:] = dist * np.eye(2)
-        elif c["vio_bias_states"]:
-            psi, s = self.x[2], self.x[3]
-            R = _rot(psi)
-            dR = np.array([[-math.sin(psi), -math.cos(psi)], [math.cos(psi), -math.sin(psi)]])
-            self.x[:2] = self.x[:2] + (1.0 + s) * R @ d
-            F[:2, 2] = (1.0 + s) * dR @ d
-            F[:2, 3] = R @ d
-        else:
-            self.x[:2] = self.x[:2] + d
-        Q = np.zeros((self.n_state, self.n_state))
-        Q[:2, :2] = np.eye(2) * ((c["drift_per_m"] * dist) ** 2 + c["drift_var_per_s"] * dt_s)
-        if c["vio_bias_states"]:
-            Q[2, 2] = (math.radians(c["psi_rw_deg_per_m"]) ** 2) * dist
-            Q[3, 3] = (c["scale_rw_per_m"] ** 2) * dist
-        elif c["vio_drift_states"]:
-            Q[2:, 2:] = np.eye(2) * c["drift_rate_rw_per_m"] ** 2 * dist
-        self.P = F @ self.P @ F.T + Q
+        self.x, self.P, F = self._propagate(self.x, self.P, d, dt_s)
+        if self._alt is not None:
+            if len(self._alt_steps) > c["revert_window"]:
+                self._alt = None
+            else:
+                xa, Pa, Fa = self._propagate(*self._alt, d, dt_s)
+                self._alt = (xa, Pa)
+                self._alt_steps.append(FilterStep(Fa, xa, Pa, xa.copy(), Pa.copy()))
         if (
             self.status == "dead_reckoning"
             and self._rejected
@@ -480,6 +521,30 @@ class FixFusionFilter:
         A = np.eye(self.n_state) - K @ H
         self.P = A @ self.P @ A.T + K @ R @ K.T  # Joseph form
         self.P = 0.5 * (self.P + self.P.T)
+
+    def _start_alt(self) -> None:
+        """Keep the state before the fix about to be accepted (``revert_window``)."""
+        self._alt = (self.x.copy(), self.P.copy())
+        F = self.steps[-1].F if self.record and self.steps else None
+        self._alt_steps = [
+            FilterStep(F, self.x.copy(), self.P.copy(), self.x.copy(), self.P.copy())
+        ]
+
+    def _revert(self) -> None:
+        """Go back to the track without the latest accepted fix; with ``record`` its frames are
+        replaced by that track's, so a smoother sees the fix as never taken."""
+        self.x, self.P = self._alt
+        if self.record:
+            n = len(self._alt_steps)
+            self.steps[-n:] = self._alt_steps
+        self._alt = None
+        self._alt_steps = []
+
+    def _alt_nis(self, z: np.ndarray, R: np.ndarray) -> bool:
+        """Whether fix ``z`` lies within ``revert_nis`` of the state without the latest fix."""
+        xa, Pa = self._alt
+        nu = z - xa[:2]
+        return float(nu @ np.linalg.solve(Pa[:2, :2] + R, nu)) <= self.conf["revert_nis"]
 
     def _try_confirm(self, z: np.ndarray, R: np.ndarray) -> bool:
         """Apply a held fix and ``z`` when their implied corrections agree; see the docstring."""
@@ -525,8 +590,8 @@ class FixFusionFilter:
 
         Returns:
             The decision (``accepted``, ``gated``, ``skipped_status``, ``invalid``, ``reacquired``,
-            ``no_fix``, ``held``, ``confirmed``), the track status after it, and the fix's NIS
-            against the prediction (NaN when not computed).
+            ``no_fix``, ``held``, ``confirmed``, ``reverted``), the track status after it, and the
+            fix's NIS against the prediction (NaN when not computed).
         """
         self._require_init()
         if fix is not None and not isinstance(fix, Fix):
@@ -548,8 +613,16 @@ class FixFusionFilter:
                 cs = self.conf["confirm_sigma"]
                 needs_confirm = cs > 0 and not self.anchored and nis > cs**2
                 if nis <= self.gate and not needs_confirm:
+                    if self.conf["revert_window"] > 0:
+                        self._start_alt()
                     self._correct(fix.xy, R)
                     decision = "accepted"
+                elif nis > self.gate and self._alt is not None and self._alt_nis(fix.xy, R):
+                    # the fix disagrees with the track but agrees with the track as it would be
+                    # without the latest accepted fix: the odometry sides with it; drop that fix
+                    self._revert()
+                    self._correct(fix.xy, R)
+                    decision = "reverted"
                 elif nis <= self.gate:
                     if self._try_confirm(fix.xy, R):
                         decision = "confirmed"
@@ -560,7 +633,9 @@ class FixFusionFilter:
                 else:
                     decision = "gated"
                     self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
-        if decision in ("accepted", "confirmed"):
+        if decision in ("confirmed", "reacquired"):
+            self._alt = None
+        if decision in ("accepted", "confirmed", "reverted"):
             self.n_since_accept = 0
             self._rejected = []
             self._held = []
@@ -569,6 +644,7 @@ class FixFusionFilter:
             self.n_since_accept += 1
             if decision == "gated" and self._try_reacquire():
                 decision = "reacquired"
+                self._alt = None
                 self.n_since_accept = 0
                 self._rejected = []
                 self._held = []

@@ -32,6 +32,7 @@ DECISION_COLOURS = {
     "gated": "tab:red",
     "reacquired": "tab:purple",
     "confirmed": "tab:olive",
+    "reverted": "tab:blue",
     "held": "tab:cyan",
     "skipped_status": "tab:orange",
     "invalid": "black",
@@ -145,6 +146,7 @@ SMOOTHED_ENTITY = "world/trajectory/closed_loop_smoothed"
 _DECISION_RGB = {
     "accepted": (44, 160, 44),
     "confirmed": (188, 189, 34),
+    "reverted": (31, 119, 180),
     "gated": (214, 39, 40),
     "held": (23, 190, 207),
     "reacquired": (148, 103, 189),

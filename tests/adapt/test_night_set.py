@@ -27,7 +27,19 @@ def test_select_frames_takes_only_confident_taken_fixes():
     })  # fmt: skip
     used, reasons = night_set.select_frames(track, max_sigma_m=1.5)
     assert used.frame_id.tolist() == ["0", "3", "5"]
-    assert reasons == {"fix_not_taken": 1, "sigma_above_max": 2}
+    assert reasons == {"fix_not_taken": 1, "fix_reverted": 0, "sigma_above_max": 2}
+
+
+def test_select_frames_drops_the_fix_a_revert_undid():
+    """``reverted`` at frame 3 undoes the latest fix taken before it (frame 1, not the gated 2)."""
+    track = pd.DataFrame({
+        "frame_id": ["0", "1", "2", "3", "4"], "x_m": [0.0] * 5, "y_m": [0.0] * 5,
+        "sigma_m": [0.5] * 5,
+        "decision": ["accepted", "accepted", "gated", "reverted", "accepted"],
+    })  # fmt: skip
+    used, reasons = night_set.select_frames(track, max_sigma_m=1.5)
+    assert used.frame_id.tolist() == ["0", "3", "4"]
+    assert reasons == {"fix_not_taken": 1, "fix_reverted": 1, "sigma_above_max": 0}
 
 
 @pytest.fixture(scope="module")

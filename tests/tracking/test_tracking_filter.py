@@ -8,6 +8,7 @@ from scipy.stats import chi2
 
 from lightsout.config import ConfigError
 from lightsout.tracking.filter import Fix, FixFusionFilter, chi2_2dof_quantile
+from lightsout.tracking.smooth import rts_smooth
 
 
 def _fix(xy, sigma=1.0, status="ok", fid="0"):
@@ -303,3 +304,62 @@ class TestConfirmation:
             f.predict(np.array([5.0, 0.0]))
             f.update(None)
         assert f.status == "dead_reckoning" and not f.anchored
+
+
+class TestRevert:
+    """A wrong fix that passes the gate, then a good one that the odometry sides with."""
+
+    STEP = np.array([20.0, 0.0])
+
+    def _run(self, conf, fixes, record=False):
+        """Fly east 20 m per frame on exact odometry; ``fixes[k]`` is a position or None."""
+        f = FixFusionFilter({"vio_bias_states": True, **conf}, record=record)
+        f.initialise([0.0, 0.0], 1.0)
+        decisions = []
+        for k, z in enumerate(fixes):
+            if k:
+                f.predict(self.STEP, 1.0)
+            decisions.append(
+                f.update(None if z is None else _fix(z, sigma=0.5, fid=str(k))).decision
+            )
+        return f, decisions
+
+    def _fixes(self, wrong_m=5.0, good_at=15):
+        truth = [self.STEP * k for k in range(good_at + 1)]
+        fixes = [t.copy() for t in truth[:10]] + [None] * 4 + [truth[14] + [0.0, wrong_m]]
+        fixes += [None] * (good_at - 15) + [truth[good_at]]
+        return fixes
+
+    def test_reverted_track_is_the_track_that_never_took_the_wrong_fix(self):
+        """Independent reference: a filter fed the same frames without the wrong fix."""
+        fixes = self._fixes()
+        f, dec = self._run({"revert_window": 3}, fixes, record=True)
+        ref, dec_ref = self._run({}, fixes[:14] + [None] + fixes[15:], record=True)
+        assert dec[14] == "accepted" and dec[15] == "reverted" and dec_ref[15] == "accepted"
+        np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
+        np.testing.assert_allclose(f.P, ref.P, atol=1e-12)
+        # the recorded frames are the reference's, so the smoother never sees the wrong fix
+        xs, Ps = rts_smooth(f.steps)
+        xs_ref, Ps_ref = rts_smooth(ref.steps)
+        np.testing.assert_allclose(xs, xs_ref, atol=1e-9)
+        np.testing.assert_allclose(Ps, Ps_ref, atol=1e-9)
+        assert f.counts["reverted"] == 1
+
+    def test_without_the_rule_the_good_fix_is_gated(self):
+        f, dec = self._run({}, self._fixes())
+        assert dec[14] == "accepted" and dec[15] == "gated"
+        assert np.linalg.norm(f.position - self.STEP * 15) > 3.0
+
+    def test_the_window_expires(self):
+        """The good fix two frames later: a one-frame window has dropped the alternative."""
+        fixes = self._fixes(good_at=16)
+        _, dec = self._run({"revert_window": 1}, fixes)
+        assert dec[16] == "gated"
+        _, dec = self._run({"revert_window": 2}, fixes)
+        assert dec[16] == "reverted"
+
+    def test_a_fix_that_fits_neither_track_is_gated(self):
+        fixes = self._fixes()
+        fixes[15] = fixes[15] + [0.0, -30.0]
+        f, dec = self._run({"revert_window": 3}, fixes)
+        assert dec[15] == "gated" and f.counts["reverted"] == 0
