@@ -208,17 +208,25 @@ class TileDataset(torch.utils.data.Dataset):
         self.epoch = epoch
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Tile ``i``'s image (RGB order when it has colour) and its labels."""
         row = self.table.iloc[i]
         img = cv2.imread(str(self.root / row.image), cv2.IMREAD_UNCHANGED)
-        label = row[self.label_column]
-        lab = cv2.imread(str(self.root / label), cv2.IMREAD_UNCHANGED)
-        if img is None or lab is None:
+        if img is None:
             raise OSError(
-                f"{self.root / 'manifest.csv'}: cannot read tile {row.tile_id} ({row.image}, {label})"
+                f"{self.root / 'manifest.csv'}: cannot read tile {row.tile_id} ({row.image})"
             )
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        return img, lab
+        return img, self.read_label(i)
+
+    def read_label(self, i: int) -> np.ndarray:
+        """Tile ``i``'s labels (the ``label_column`` file)."""
+        row = self.table.iloc[i]
+        label = row[self.label_column]
+        lab = cv2.imread(str(self.root / label), cv2.IMREAD_UNCHANGED)
+        if lab is None:
+            raise OSError(f"{self.root / 'manifest.csv'}: cannot read tile {row.tile_id} ({label})")
+        return lab
 
     def __getitem__(self, key: int | tuple[int, int]) -> tuple[torch.Tensor, ...]:
         """``key``: a tile index, or ``(draw, tile)`` from ``ShardedWeightedSampler`` (the crop and
@@ -386,7 +394,7 @@ def teacher_soft_labels(ds: TileDataset, teacher: str | Path, device: torch.devi
         row = ds.table.iloc[i]
         path = ds.root / str(row.rgb)
         rgb = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        lab = ds.read(i)[1]
+        lab = ds.read_label(i)
         if rgb is None or rgb.shape[:2] != lab.shape:
             raise OSError(
                 f"{ds.root / 'manifest.csv'}: tile {row.tile_id}: RGB crop {path} unreadable or "
@@ -410,7 +418,7 @@ def class_weights(ds: TileDataset, how: str, max_weight: float) -> torch.Tensor:
         raise ConfigError(f"train.class_weighting must be 'inverse_sqrt' or 'none', got {how!r}")
     counts = np.zeros(K, np.float64)
     for i in range(len(ds)):
-        _, lab = ds.read(i)
+        lab = ds.read_label(i)
         counts += np.bincount(lab[lab != tx.IGNORE].ravel(), minlength=K)[:K]
     freq = counts / max(1.0, counts.sum())
     w = np.ones(K)

@@ -257,6 +257,32 @@ class TestTrain:
         with pytest.raises(ConfigError, match="'pseudo'"):
             train.TileDataset(root, "train", 3, 32, False, label_column="pseudo")
 
+    def test_unreadable_tile_files_are_named(self, data, tmp_path):
+        """A corrupt image or a missing label file: an OSError naming that file, from ``read``
+        and, for the label, from ``read_label`` (which class weights and soft labels use)."""
+        import pandas as pd
+
+        agg = data[2]
+        man = pd.read_csv(agg / "manifest.csv")
+        root = tmp_path / "copy"
+        for col in ("image", "label"):
+            for rel in man[col]:
+                (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                (root / rel).write_bytes((agg / rel).read_bytes())
+        man.to_csv(root / "manifest.csv", index=False)
+        ds = train.TileDataset(root, "train", 3, 32, False)
+        i = int(np.flatnonzero(man.split.to_numpy() == "train")[0])
+        row = man.iloc[i]
+        lab = ds.read(0)[1]
+        np.testing.assert_array_equal(ds.read_label(0), lab)
+        (root / row.image).write_bytes(b"not an image")
+        with pytest.raises(OSError, match=str(row.image)):
+            ds.read(0)
+        np.testing.assert_array_equal(ds.read_label(0), lab)  # the label alone still reads
+        (root / row.label).unlink()
+        with pytest.raises(OSError, match=str(row.label)):
+            ds.read_label(0)
+
     def test_init_from_teacher_checkpoint(self, trained, data, tmp_path):
         # the student starts from the teacher: first conv summed over RGB, every other tensor copied
         teacher = torch.load(trained, weights_only=True)["model"]
