@@ -58,14 +58,17 @@ track:
     # (tools/drift_model_study.py --models vio; chosen before the pipeline's own tracks were seen,
     # docs/tracking.md, "Session 11"). vio_drift_states (exclusive with it) suits an odometry
     # whose error keeps one world direction; position only, the library default, neither
-    # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: the twin's VIO model
-    # errs 0.040 per metre per axis since session 11 (0.028 before; RMS over 200 seeds on the
-    # default night paths, tools/prior_roughness.py), part of it the heading and scale the states
-    # carry; kept at the library default 0.03 (the paper's 1-3% drift); a real flight takes its
-    # VIO's figure
+    # drift_per_m: the odometry's noise, 1 sigma per axis per metre flown: 0.04 (session 24), the
+    # twin's VIO model's own figure (RMS over 200 seeds on the default night paths,
+    # tools/prior_roughness.py; the library default is 0.03, the paper's 1-3% drift); a real
+    # flight takes its VIO's figure
+    # revert_window: 3 frames after an accepted fix in which a gated fix that agrees with the
+    # track without it undoes it (library default 0, off). Both chosen on simulated closed loops
+    # with wrong fixes that pass the gate, over 200 draws of the twin's prior per site, before
+    # the pipeline ran with them (tools/wrong_fix_study.py; docs/tracking.md, "Session 24")
     # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
     # 6); on session 6's pier the track sat 12-14 m off for the three frames more that six took
-    filter: {vio_bias_states: true, drift_per_m: 0.03, reacquire_n: 3}
+    filter: {vio_bias_states: true, drift_per_m: 0.04, revert_window: 3, reacquire_n: 3}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     closed_loop: {enabled: true, yaw: {enabled: false}}
