@@ -1,4 +1,4 @@
-# lightsout pipeline parameters (the `default` profile: a quiet 2-core CPU, 39-53 minutes from a fresh clone; README, Figures).
+# lightsout pipeline parameters (the `default` profile: a quiet 2-core CPU, 32-53 minutes from a fresh clone; README, Figures).
 # One section per stage; each stage reads only its own section (and `sites`).
 # Profiles: environment/profiles/{default,quick,tiny,paper}.yaml. Switch with one command:
 #   cp environment/profiles/paper.yaml params.yaml && ./environment/in-venv dvc repro
