@@ -361,8 +361,7 @@ class FixFusionFilter:
         self._rejected = []
         self._held = []
         self._anchored = False
-        self._alt = None
-        self._alt_steps = []
+        self._drop_alt()
         self._record_step(None)
 
     def _record_step(self, F: np.ndarray | None) -> None:
@@ -479,7 +478,7 @@ class FixFusionFilter:
         self.x, self.P, F = self._propagate(self.x, self.P, d, dt_s)
         if self._alt is not None:
             if len(self._alt_steps) > c["revert_window"]:
-                self._alt = None
+                self._drop_alt()
             else:
                 xa, Pa, Fa = self._propagate(*self._alt, d, dt_s)
                 self._alt = (xa, Pa)
@@ -537,6 +536,9 @@ class FixFusionFilter:
         if self.record:
             n = len(self._alt_steps)
             self.steps[-n:] = self._alt_steps
+        self._drop_alt()
+
+    def _drop_alt(self) -> None:
         self._alt = None
         self._alt_steps = []
 
@@ -633,8 +635,8 @@ class FixFusionFilter:
                 else:
                     decision = "gated"
                     self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
-        if decision in ("confirmed", "reacquired"):
-            self._alt = None
+        if decision == "confirmed":
+            self._drop_alt()
         if decision in ("accepted", "confirmed", "reverted"):
             self.n_since_accept = 0
             self._rejected = []
@@ -644,7 +646,7 @@ class FixFusionFilter:
             self.n_since_accept += 1
             if decision == "gated" and self._try_reacquire():
                 decision = "reacquired"
-                self._alt = None
+                self._drop_alt()
                 self.n_since_accept = 0
                 self._rejected = []
                 self._held = []
