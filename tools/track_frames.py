@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lightsout.tracking.filter import kept_fixes
+
 
 def prior_steps(flight: Path) -> str:
     """The prior's step errors along and across the true steps (one line)."""
@@ -74,9 +76,10 @@ def main() -> None:
 
 
 def used_fixes(m: pd.DataFrame) -> str:
-    """The fixes the filter used (accepted, confirmed, re-acquired, reverted): their mean error vector, RMS
-    and the lag-1 autocorrelation of their errors per axis, in frame order (one line)."""
-    used = m.decision.isin(["accepted", "confirmed", "reacquired", "reverted"]).to_numpy()
+    """The fixes the filter used and kept (``lightsout.tracking.filter.kept_fixes``): their mean
+    error vector, RMS and the lag-1 autocorrelation of their errors per axis, in frame order (one
+    line)."""
+    used = kept_fixes(m.decision.to_numpy())
     e = np.stack([m.fix_x_m - m.x_m_true, m.fix_y_m - m.y_m_true], 1)[used]
     if len(e) < 3:
         return f"fixes used: {len(e)}"

@@ -43,6 +43,7 @@ from ..config import ConfigError, merge_conf
 from ..flight import read_flight
 from ..segmentation import metrics
 from ..semantic_map import read_map
+from ..tracking.filter import TAKEN, kept_fixes
 from .render import MapRenderer, label_raster
 
 logger = logging.getLogger(__name__)
@@ -56,8 +57,6 @@ default_conf: dict = {
     "camera": "thermal",
 }
 
-#: the filter decisions that mean "the filter took this frame's fix" (``lightsout.tracking.filter``)
-TAKEN = ("accepted", "confirmed", "reacquired", "reverted")
 TRACK_COLUMNS = ["frame_id", "x_m", "y_m", "sigma_m", "decision"]
 
 
@@ -81,14 +80,8 @@ def read_track(path: str | Path) -> pd.DataFrame:
 
 def select_frames(track: pd.DataFrame, max_sigma_m: float) -> tuple[pd.DataFrame, dict]:
     """The rows whose fix the filter took with 1-sigma <= ``max_sigma_m``, and why others are out."""
-    decision = track.decision.to_numpy()
-    taken = np.isin(decision, TAKEN)
-    # a ``reverted`` fix undid the latest fix taken before it: that frame's pose was wrong
-    undone = np.zeros(len(track), bool)
-    for k in np.flatnonzero(decision == "reverted"):
-        before = np.flatnonzero(taken[:k])
-        if before.size:
-            undone[before[-1]] = True
+    taken = track.decision.isin(TAKEN).to_numpy()
+    undone = taken & ~kept_fixes(track.decision.to_numpy())
     finite = np.isfinite(track[["x_m", "y_m", "sigma_m"]].to_numpy(float)).all(1)
     tight = finite & (track.sigma_m.to_numpy(float) <= max_sigma_m)
     reasons = {

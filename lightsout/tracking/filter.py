@@ -147,7 +147,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -171,8 +171,29 @@ DECISIONS = (
     "confirmed",
     "reverted",
 )
+#: Decisions by which the filter took the frame's fix.
+TAKEN = ("accepted", "confirmed", "reacquired", "reverted")
 #: Track statuses.
 TRACK_STATUSES = ("tracking", "coasting", "dead_reckoning")
+
+
+def kept_fixes(decisions: Sequence[str]) -> np.ndarray:
+    """Which frames' fixes the filter took and kept, from a run's per-frame decisions.
+
+    A ``reverted`` decision undoes the latest fix taken before it (module docstring), so that
+    frame's fix and the pose written at it were wrong.
+
+    Returns:
+        Boolean (n,): the decision is in ``TAKEN`` and no later ``reverted`` undid it.
+    """
+    decisions = np.asarray(decisions, dtype=object)
+    kept = np.isin(decisions, TAKEN)
+    for k in np.flatnonzero(decisions == "reverted"):
+        before = np.flatnonzero(kept[:k])
+        if before.size:
+            kept[before[-1]] = False
+    return kept
+
 
 default_conf: dict[str, Any] = {
     "init_sigma_m": 10.0,

@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import chi2
 
 from lightsout.config import ConfigError
-from lightsout.tracking.filter import Fix, FixFusionFilter, chi2_2dof_quantile
+from lightsout.tracking.filter import Fix, FixFusionFilter, chi2_2dof_quantile, kept_fixes
 from lightsout.tracking.smooth import rts_smooth
 
 
@@ -357,6 +357,13 @@ class TestRevert:
         assert dec[16] == "gated"
         _, dec = self._run({"revert_window": 2}, fixes)
         assert dec[16] == "reverted"
+
+    def test_kept_fixes_drops_the_fix_a_revert_undid(self):
+        """From a real run's decisions: the wrong fix at 14 is taken but not kept."""
+        _, dec = self._run({"revert_window": 3}, self._fixes())
+        kept = kept_fixes(dec)
+        assert dec[14] == "accepted" and not kept[14]
+        assert kept[15] and kept[:10].all() and not kept[10:14].any()
 
     def test_a_fix_that_fits_neither_track_is_gated(self):
         fixes = self._fixes()
