@@ -41,6 +41,7 @@ import pandas as pd
 import yaml
 
 from lightsout.tracking.filter import Fix, FixFusionFilter
+from lightsout.tracking.synthetic import fixes_table
 from lightsout.twin.flights import ONBOARD_DEFAULTS, vio_prior
 
 #: variants of the ``track`` section's filter: the odometry noise the filter assumes (the twin's
@@ -77,25 +78,8 @@ def simulate(
             k += 3
         else:
             k += 1
-    status = np.full(n, "ok", dtype=object)
-    drop = rng.random(n) < 0.2
-    status[drop] = "low_evidence"
-    xy[drop] = np.nan
-    near &= ~drop
-    s2 = args.claimed**2
-    fixes = pd.DataFrame(
-        {
-            "frame_id": truth.frame_id.astype(str).to_numpy(),
-            "time_s": truth.time_s.to_numpy(float),
-            "status": status,
-            "x_m": xy[:, 0],
-            "y_m": xy[:, 1],
-            "cov_xx": s2,
-            "cov_xy": 0.0,
-            "cov_yy": s2,
-        }
-    )
-    return fixes, near
+    fixes, drop = fixes_table(truth, xy, args.claimed, rng, drop_rate=0.2)
+    return fixes, near & ~drop
 
 
 def closed_loop(

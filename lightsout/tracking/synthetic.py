@@ -108,12 +108,38 @@ def simulate_fixes(
             k += outlier_run
         else:
             k += 1
+    claimed = sigma_m if claimed_sigma_m is None else claimed_sigma_m
+    fixes, drop = fixes_table(truth, xy, claimed, rng, drop_rate)
+    fixes["is_outlier"] = is_out & ~drop
+    return fixes
+
+
+def fixes_table(
+    truth: pd.DataFrame,
+    xy: np.ndarray,
+    claimed_sigma_m: float,
+    rng: np.random.Generator,
+    drop_rate: float,
+) -> tuple[pd.DataFrame, np.ndarray]:
+    """Simulated fix positions as a fixes table, with a share of frames dropped.
+
+    Args:
+        truth: ``frame_id, time_s`` of each frame.
+        xy: (n, 2) fix positions (changed in place: dropped rows become NaN).
+        claimed_sigma_m: the per-axis sigma written in the covariance columns.
+        rng: seeded generator (one draw per frame decides the drops).
+        drop_rate: fraction of frames reported ``low_evidence`` with no position.
+
+    Returns:
+        The table (``FIX_COLUMNS``, every other status ``ok``) and the dropped frames' mask.
+    """
+    n = len(truth)
     status = np.full(n, "ok", dtype=object)
     drop = rng.random(n) < drop_rate
     status[drop] = "low_evidence"
     xy[drop] = np.nan
-    s2 = (sigma_m if claimed_sigma_m is None else claimed_sigma_m) ** 2
-    return pd.DataFrame(
+    s2 = claimed_sigma_m**2
+    table = pd.DataFrame(
         {
             "frame_id": truth.frame_id.astype(str).to_numpy(),
             "time_s": truth.time_s.to_numpy(float),
@@ -123,6 +149,6 @@ def simulate_fixes(
             "cov_xx": s2,
             "cov_xy": 0.0,
             "cov_yy": s2,
-            "is_outlier": is_out & ~drop,
         }
     )
+    return table, drop
