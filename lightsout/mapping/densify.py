@@ -38,12 +38,14 @@ Configuration (``default_conf``):
         accuracy is then that of the fill on flat ground.
     num_threads: torch CPU threads (0 = leave torch's setting, every core). The sweep's output is
         bit-identical with 1 and 2 threads (measured on the default twin's four sites: the same
-        ``dense.ply``; pier 44 s with one thread, 22-25 s with two).
+        ``dense.ply``; pier 44 s with one thread, 22-25 s with two; and again on pier after
+        session 25's affine patch sampling, ``_patch_grid``).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -330,6 +332,35 @@ def _project(view: ImageView, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     return g, valid
 
 
+def _patch_grid(view: ImageView, base: torch.Tensor, r: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Grid coordinates of horizontal patches' samples in ``view``, and whether all lie inside.
+
+    ``base`` (n, D, 3, 3) holds each patch's centre and the points one step along x and along y.
+    The patch is sampled as an affine image patch: those three points are projected exactly and
+    the (2r + 1)^2 samples are spread along the two image steps. For a horizontal patch the
+    pinhole projection is affine but for the change of depth across the patch and the
+    distortion's curvature over it, both far below a hundredth of a pixel for near-nadir views
+    (tests/mapping: under 0.005 px for a 5 deg tilt and the H20T's distortion). Three projections
+    per cell and height instead of one per sample make the sweep about twice as fast (session 25).
+
+    Returns:
+        ``(grid (S, n * D, 2), valid (n, D))``, sample-major: sample ``s = j * (2r + 1) + i`` is
+        ``i`` steps along x and ``j`` along y from the centre, ``i, j`` in ``-r..r``.
+    """
+    n, D = base.shape[:2]
+    o = torch.arange(-r, r + 1, dtype=torch.float32)
+    S = (2 * r + 1) ** 2
+    basis = torch.stack([torch.ones(S), o.repeat(2 * r + 1), o.repeat_interleave(2 * r + 1)], 1)
+    g3, ok3 = _project(view, base)  # (n, D, 3, 2)
+    coef = torch.stack([g3[:, :, 0], g3[:, :, 1] - g3[:, :, 0], g3[:, :, 2] - g3[:, :, 0]])
+    coef = coef.view(3, -1)  # (3, n * D * 2): centre, x step, y step
+    grid = (basis @ coef).view(S, n * D, 2)
+    # every sample lies inside the image when the parallelogram's corners do
+    corners = torch.tensor([[1.0, r, r], [1.0, r, -r], [1.0, -r, r], [1.0, -r, -r]])
+    inside = ((corners @ coef).view(4, n, D, 2).abs() <= 1).all(-1).all(0)
+    return grid, ok3[..., 0] & inside
+
+
 def _sweep_tile(X, Y, Z, dz, views, imgs, r, conf):
     """Sweep per-cell heights ``Z`` (n, D) spaced ``dz``; returns kept points and counts."""
     n, D = Z.shape
@@ -337,26 +368,26 @@ def _sweep_tile(X, Y, Z, dz, views, imgs, r, conf):
     # patch offsets: horizontal, ``patch_step_px`` reference pixels apart at the tile's depth
     depth = float(ref.centre[2] - np.median(Z))
     step = conf["patch_step_px"] * depth / ref.camera.fx
-    o = np.arange(-r, r + 1) * step
-    OX, OY = np.meshgrid(o, o, indexing="xy")
-    S = OX.size
-    P = np.empty((n, D, S, 3), np.float32)
-    P[..., 0] = X.reshape(-1, 1, 1) + OX.reshape(1, 1, -1)
-    P[..., 1] = Y.reshape(-1, 1, 1) + OY.reshape(1, 1, -1)
-    P[..., 2] = Z[:, :, None]
-    Pt = torch.from_numpy(P)
+    base = np.empty((n, D, 3, 3), np.float32)  # each patch's centre, one step along x, along y
+    base[..., 0] = X.reshape(-1, 1, 1) + np.array([0.0, step, 0.0])
+    base[..., 1] = Y.reshape(-1, 1, 1) + np.array([0.0, 0.0, step])
+    base[..., 2] = Z[:, :, None]
+    Pt = torch.from_numpy(base)
+    S = (2 * r + 1) ** 2
     samples, valids = [], []
     for v, im in zip(views, imgs, strict=True):
-        g, valid = _project(v, Pt)
-        s = torch.nn.functional.grid_sample(im[:, :1], g.view(1, n * D, S, 2), align_corners=True)
-        samples.append(s.view(n, D, S))
-        valids.append(valid.all(-1))  # (n, D)
-    A = torch.stack(samples)  # (V, n, D, S)
+        g, valid = _patch_grid(v, Pt, r)
+        s = torch.nn.functional.grid_sample(im[:, :1], g[None], align_corners=True)
+        samples.append(s.view(S, n, D))
+        valids.append(valid)
+    A = torch.stack(samples)  # (V, S, n, D)
     Vd = torch.stack(valids)  # (V, n, D)
-    Am = A - A.mean(-1, keepdim=True)
-    nrm = Am.norm(dim=-1).clamp_min(1e-6)
-    An = Am / nrm[..., None]
-    ncc = (An[1:] * An[:1]).sum(-1)  # (V-1, n, D) each view against the reference
+    Am = A - A.mean(1, keepdim=True)
+    nrm = Am.square().sum(1).sqrt()  # (V, n, D)
+    # the reference patch's standard deviation (unbiased), for the texture check
+    tex_all = nrm[0] / math.sqrt(S - 1)
+    nrm = nrm.clamp_min(1e-6)
+    ncc = (Am[1:] * Am[:1]).sum(1) / (nrm[1:] * nrm[:1])  # (V-1, n, D): each view vs the reference
     ok = Vd[1:] & Vd[:1]
     ncc = torch.where(ok, ncc, torch.full_like(ncc, -2.0))
     nvalid = ok.sum(0)  # (n, D)
@@ -379,7 +410,7 @@ def _sweep_tile(X, Y, Z, dz, views, imgs, r, conf):
     )
     Zt = torch.from_numpy(Z.astype(np.float32))
     z = Zt.gather(1, best[:, None])[:, 0] + off.clamp(-0.5, 0.5) * dz
-    tex = A[0].std(-1).gather(1, best[:, None])[:, 0]
+    tex = tex_all.gather(1, best[:, None])[:, 0]
     few = (nvalid + 1).gather(1, best[:, None])[:, 0] < conf["min_views"]
     low_tex = ~few & (tex < conf["min_texture"])
     low_ncc = ~few & ~low_tex & (bs < conf["min_ncc"])

@@ -101,3 +101,40 @@ def test_fill_is_counted_and_off_by_default(textured_views):
     assert st0["filled"] == 0 and st0["kept"] == len(xyz0)
     assert st1["kept"] == st0["kept"] and st1["filled"] == len(xyz1) - len(xyz0) > 0
     assert len(np.unique(np.round(xyz1[:, :2], 6), axis=0)) == len(xyz1)  # one point per cell
+
+
+def test_patch_grid_matches_projecting_every_sample():
+    """The affine patch sampling against the exact projection of each sample (``_project``):
+    a tilted H20T wide camera with its distortion, patches across the whole image."""
+    import torch
+
+    from lightsout.geometry.camera import camera_preset
+    from lightsout.mapping.densify import _patch_grid, _project
+
+    cam = camera_preset("h20t_wide").scaled(0.25)
+    C = np.array([3.0, -2.0, 120.0])
+    R = R_enu_from_cv_dji(35.0, -85.0, 2.0)  # 5 deg off nadir, rolled 2 deg
+    view = ImageView("v", cam, R, C, np.zeros((cam.height, cam.width, 3), np.uint8))
+    rng = np.random.default_rng(1)
+    n, D, r, step = 200, 7, 2, 0.2
+    X, Y = rng.uniform(-110, 110, n), rng.uniform(-85, 85, n)  # the footprint and beyond it
+    Z = rng.uniform(-5, 30, (n, D))
+    base = np.empty((n, D, 3, 3), np.float32)
+    base[..., 0] = X[:, None, None] + np.array([0.0, step, 0.0])
+    base[..., 1] = Y[:, None, None] + np.array([0.0, 0.0, step])
+    base[..., 2] = Z[:, :, None]
+    grid, valid = _patch_grid(view, torch.from_numpy(base), r)
+    o = np.arange(-r, r + 1) * step
+    OX, OY = np.meshgrid(o, o, indexing="xy")  # sample j * (2r + 1) + i: x offset o[i]
+    P = np.empty((n, D, OX.size, 3), np.float32)
+    P[..., 0] = X[:, None, None] + OX.reshape(1, 1, -1)
+    P[..., 1] = Y[:, None, None] + OY.reshape(1, 1, -1)
+    P[..., 2] = Z[:, :, None]
+    exact, ok = _project(view, torch.from_numpy(P))  # (n, D, S, 2)
+    exact = exact.permute(2, 0, 1, 3).reshape(OX.size, n * D, 2)
+    px = torch.tensor([(cam.width - 1) / 2, (cam.height - 1) / 2])
+    assert 0.2 < valid.float().mean() < 0.9  # both inside and outside the image are exercised
+    inside = valid.reshape(-1)
+    err_px = ((grid - exact) * px).abs()[:, inside].max()
+    assert err_px < 0.005, err_px  # 0.0033 px at the worst corner
+    torch.testing.assert_close(valid, ok.all(-1))
