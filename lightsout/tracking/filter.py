@@ -87,7 +87,11 @@ the old: the filter goes back to the alternative and applies the new fix (decisi
 ``reverted``). The old fix's frame keeps its decision ``accepted`` (it was taken in flight); with
 ``record`` the frames since it are rewritten as the alternative track's, so the smoother treats
 the old fix as never taken. The price: a right fix followed by a wrong one that happens to agree
-with the track before it is undone; the next fixes then decide as usual.
+with the track before it is undone; the next fixes then decide as usual. Only a fix accepted
+while the track is anchored keeps an alternative. Unanchored, the state without the fix has the
+wide covariance of dead reckoning, within ``revert_nis`` of nearly any fix the search returns, so
+a revert would move the track onto one unconfirmed fix, which the confirmation rule above
+forbids (docs/tracking.md, "Session 25").
 
 Track status and search radius
 ------------------------------
@@ -636,8 +640,13 @@ class FixFusionFilter:
                 cs = self.conf["confirm_sigma"]
                 needs_confirm = cs > 0 and not self.anchored and nis > cs**2
                 if nis <= self.gate and not needs_confirm:
-                    if self.conf["revert_window"] > 0:
+                    # only an anchored track keeps the state without this fix: unanchored, that
+                    # state's wide covariance admits nearly any later fix, and a revert would
+                    # take a single unconfirmed fix (module docstring)
+                    if self.conf["revert_window"] > 0 and self.anchored:
                         self._start_alt()
+                    else:
+                        self._drop_alt()
                     self._correct(fix.xy, R)
                     decision = "accepted"
                 elif nis > self.gate and self._alt is not None and self._alt_nis(fix.xy, R):

@@ -370,3 +370,25 @@ class TestRevert:
         fixes[15] = fixes[15] + [0.0, -30.0]
         f, dec = self._run({"revert_window": 3}, fixes)
         assert dec[15] == "gated" and f.counts["reverted"] == 0
+
+    def test_a_fix_taken_unanchored_keeps_no_alternative(self):
+        """Unanchored (10 m prior, no fix yet), the state without the first fix is within
+        ``revert_nis`` of almost any fix: a disagreeing second fix is gated, not a revert onto
+        one unconfirmed fix. Reference: the same frames with the second fix left out."""
+
+        def run(fixes):
+            f = FixFusionFilter({"vio_bias_states": True, "revert_window": 3})
+            f.initialise([0.0, 0.0], 10.0)
+            dec = []
+            for k, z in enumerate(fixes):
+                if k:
+                    f.predict(self.STEP, 1.0)
+                dec.append(f.update(None if z is None else _fix(z, sigma=0.5, fid=str(k))).decision)
+            return f, dec
+
+        first, second = np.array([8.0, 0.0]), self.STEP + [0.0, 10.0]  # 10 m apart
+        f, dec = run([first, second])
+        ref, dec_ref = run([first, None])
+        assert dec == ["accepted", "gated"] and dec_ref[0] == "accepted"
+        np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
+        assert f.counts["reverted"] == 0
