@@ -31,10 +31,10 @@ student:
   conf: {epochs: 12, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
   conf: {}
-  # cell_m 1.0: the library's 0.5 m meets the map's 10% kept-fraction target on every site (2.7-7.2%
-  # kept, against 5.2-14.4% here) but adds about 9 minutes and did not make the tracks better
-  # (session 23, docs/mapping.md, "A finer cloud"; 0.7 m: about a minute more, city 10.2% kept)
-  dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
+  # cell_m 0.5 (session 25; the library's): the map's 10% kept-fraction target is met on every site
+  # (2.5-7.3% kept, against 5.2-14.6% at 1 m), and session 25's faster sweep makes it cheap; on two
+  # runs city's closed loop had an excursion that 1 m cells did not (docs/mapping.md, "A finer cloud")
+  dense_conf: {cell_m: 0.5, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
   # terrain.enabled (session 21): tree and building points on the ground take their next-voted
   # class. The teacher labels the mapping flight's cast shadows as the tree or building that casts

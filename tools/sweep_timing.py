@@ -1,0 +1,72 @@
+"""Time the CPU plane sweep on a pipeline run's reconstruction, and compare two dense clouds.
+
+Runs ``lightsout.mapping.densify.densify`` on ``<data>/map/<site>/reconstruction/sparse`` and the
+site's mapping images with the ``reconstruct`` stage's gap fill, at each ``--cell-m``, and prints
+its wall time, the cells kept and filled, and the points. With ``--compare PLY`` (a ``dense.ply``
+made by other code at the same cell, e.g. the run's own), it also prints how many points share
+a cell and how far their heights differ. Example (docs/mapping.md, "Dense cloud")::
+
+    python tools/sweep_timing.py --data data --site pier --cell-m 1.0 0.6 0.5 \\
+        --compare data/map/pier/reconstruction/dense.ply
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lightsout.mapping import densify
+from lightsout.mapping.colmap_io import model_points
+
+
+def read_ply_xyz(path: Path) -> np.ndarray:
+    """x, y, z of a PLY that ``densify.write_ply`` wrote (binary; doubles, then RGB bytes)."""
+    raw = path.read_bytes()
+    end = raw.index(b"end_header\n") + len(b"end_header\n")
+    rec = np.frombuffer(
+        raw[end:], [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("r", "u1"), ("g", "u1"), ("b", "u1")]
+    )
+    return np.stack([rec["x"], rec["y"], rec["z"]], 1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("data"), help="the pipeline's data folder")
+    ap.add_argument("--site", default="pier")
+    ap.add_argument("--cell-m", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--fill-m", type=float, default=5.0, help="the profile's gap fill")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: every core)")
+    ap.add_argument("--compare", type=Path, help="a dense.ply at the first --cell-m")
+    args = ap.parse_args()
+    rec = args.data / "map" / args.site / "reconstruction" / "sparse"
+    views = densify.image_views_from_model(
+        rec, args.data / "sites" / args.site / "flights" / "day_mapping"
+    )
+    sparse, _ = model_points(rec)
+    for k, cell in enumerate(args.cell_m):
+        conf = {"method": "plane_sweep", "cell_m": cell, "fill_m": args.fill_m}
+        conf["num_threads"] = args.threads
+        t0 = time.perf_counter()
+        xyz, _, stats = densify.densify(views, sparse, conf)
+        dt = time.perf_counter() - t0
+        print(
+            f"{args.site} cell {cell} m: {dt:.1f} s, {stats['kept']} kept + {stats['filled']} "
+            f"filled = {len(xyz)} points"
+        )
+        if args.compare and k == 0:
+            other = read_ply_xyz(args.compare)
+            key = {(round(x, 3), round(y, 3)): z for x, y, z in other}
+            dz = np.array([abs(key[(round(x, 3), round(y, 3))] - z) for x, y, z in xyz
+                           if (round(x, 3), round(y, 3)) in key])  # fmt: skip
+            print(
+                f"  against {args.compare}: {len(other)} points, {len(dz)} in the same cells; "
+                f"height differences > 1 cm: {int((dz > 0.01).sum())}, > 10 cm: "
+                f"{int((dz > 0.1).sum())}, largest {dz.max() if len(dz) else 0:.3f} m"
+            )
+
+
+if __name__ == "__main__":
+    main()
