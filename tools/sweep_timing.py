@@ -2,12 +2,14 @@
 
 Runs ``lightsout.mapping.densify.densify`` on ``<data>/map/<site>/reconstruction/sparse`` and the
 site's mapping images with the ``reconstruct`` stage's gap fill, at each ``--cell-m``, and prints
-its wall time, the cells kept and filled, and the points. With ``--compare PLY`` (a ``dense.ply``
-made by other code at the same cell, e.g. the run's own), it also prints how many points share
-a cell and how far their heights differ. Example (docs/mapping.md, "Dense cloud")::
+its wall time, the cells kept and filled, and the points. ``--save NPZ`` keeps the first cell's
+points; ``--compare FILE`` (such an ``.npz``, or a ``dense.ply`` at the same cell) prints how many
+points share a cell with it and how far their heights differ. To compare two versions of the
+code, run it under each (``PYTHONPATH=OTHER_CHECKOUT``). Example (docs/mapping.md, "Dense
+cloud")::
 
-    python tools/sweep_timing.py --data data --site pier --cell-m 1.0 0.6 0.5 \\
-        --compare data/map/pier/reconstruction/dense.ply
+    PYTHONPATH=../old python tools/sweep_timing.py --data data --site pier --save /tmp/old.npz
+    python tools/sweep_timing.py --data data --site pier --cell-m 1.0 0.6 0.5 --compare /tmp/old.npz
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ def main() -> None:
     ap.add_argument("--cell-m", type=float, nargs="+", default=[1.0])
     ap.add_argument("--fill-m", type=float, default=5.0, help="the profile's gap fill")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: every core)")
-    ap.add_argument("--compare", type=Path, help="a dense.ply at the first --cell-m")
+    ap.add_argument("--save", type=Path, help="write the first --cell-m's points to this .npz")
+    ap.add_argument("--compare", type=Path, help="an .npz from --save or a dense.ply")
     args = ap.parse_args()
     rec = args.data / "map" / args.site / "reconstruction" / "sparse"
     views = densify.image_views_from_model(
@@ -56,8 +59,13 @@ def main() -> None:
             f"{args.site} cell {cell} m: {dt:.1f} s, {stats['kept']} kept + {stats['filled']} "
             f"filled = {len(xyz)} points"
         )
+        if args.save and k == 0:
+            np.savez(args.save, xyz=xyz)
         if args.compare and k == 0:
-            other = read_ply_xyz(args.compare)
+            if args.compare.suffix == ".npz":
+                other = np.load(args.compare)["xyz"]
+            else:
+                other = read_ply_xyz(args.compare)
             key = {(round(x, 3), round(y, 3)): z for x, y, z in other}
             dz = np.array([abs(key[(round(x, 3), round(y, 3))] - z) for x, y, z in xyz
                            if (round(x, 3), round(y, 3)) in key])  # fmt: skip
