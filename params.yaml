@@ -32,8 +32,9 @@ student:
 reconstruct:
   conf: {}
   # cell_m 0.5 (session 25; the library's): the map's 10% kept-fraction target is met on every site
-  # (2.5-7.3% kept, against 5.2-14.6% at 1 m), and session 25's faster sweep makes it cheap; on two
-  # runs city's closed loop had an excursion that 1 m cells did not (docs/mapping.md, "A finer cloud")
+  # (2.5-7.3% kept, against 5.2-14.6% at 1 m), 2.5 minutes more in all with session 25's faster
+  # sweep; on two runs city's closed loop had an excursion that 1 m cells did not (docs/mapping.md,
+  # "A finer cloud")
   dense_conf: {cell_m: 0.5, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
   # terrain.enabled (session 21): tree and building points on the ground take their next-voted

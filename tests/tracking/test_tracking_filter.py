@@ -311,10 +311,10 @@ class TestRevert:
 
     STEP = np.array([20.0, 0.0])
 
-    def _run(self, conf, fixes, record=False):
+    def _run(self, conf, fixes, record=False, init_sigma=1.0):
         """Fly east 20 m per frame on exact odometry; ``fixes[k]`` is a position or None."""
         f = FixFusionFilter({"vio_bias_states": True, **conf}, record=record)
-        f.initialise([0.0, 0.0], 1.0)
+        f.initialise([0.0, 0.0], init_sigma)
         decisions = []
         for k, z in enumerate(fixes):
             if k:
@@ -375,20 +375,10 @@ class TestRevert:
         """Unanchored (10 m prior, no fix yet), the state without the first fix is within
         ``revert_nis`` of almost any fix: a disagreeing second fix is gated, not a revert onto
         one unconfirmed fix. Reference: the same frames with the second fix left out."""
-
-        def run(fixes):
-            f = FixFusionFilter({"vio_bias_states": True, "revert_window": 3})
-            f.initialise([0.0, 0.0], 10.0)
-            dec = []
-            for k, z in enumerate(fixes):
-                if k:
-                    f.predict(self.STEP, 1.0)
-                dec.append(f.update(None if z is None else _fix(z, sigma=0.5, fid=str(k))).decision)
-            return f, dec
-
+        conf = {"revert_window": 3}
         first, second = np.array([8.0, 0.0]), self.STEP + [0.0, 10.0]  # 10 m apart
-        f, dec = run([first, second])
-        ref, dec_ref = run([first, None])
+        f, dec = self._run(conf, [first, second], init_sigma=10.0)
+        ref, dec_ref = self._run(conf, [first, None], init_sigma=10.0)
         assert dec == ["accepted", "gated"] and dec_ref[0] == "accepted"
         np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
         assert f.counts["reverted"] == 0
