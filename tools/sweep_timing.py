@@ -22,16 +22,7 @@ import numpy as np
 
 from lightsout.mapping import densify
 from lightsout.mapping.colmap_io import model_points
-
-
-def read_ply_xyz(path: Path) -> np.ndarray:
-    """x, y, z of a PLY that ``densify.write_ply`` wrote (binary; doubles, then RGB bytes)."""
-    raw = path.read_bytes()
-    end = raw.index(b"end_header\n") + len(b"end_header\n")
-    rec = np.frombuffer(
-        raw[end:], [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("r", "u1"), ("g", "u1"), ("b", "u1")]
-    )
-    return np.stack([rec["x"], rec["y"], rec["z"]], 1)
+from lightsout.mapping.import_cloud import read_ply
 
 
 def main() -> None:
@@ -65,7 +56,7 @@ def main() -> None:
             if args.compare.suffix == ".npz":
                 other = np.load(args.compare)["xyz"]
             else:
-                other = read_ply_xyz(args.compare)
+                other = read_ply(args.compare)[0]
             key = {(round(x, 3), round(y, 3)): z for x, y, z in other}
             dz = np.array([abs(key[(round(x, 3), round(y, 3))] - z) for x, y, z in xyz
                            if (round(x, 3), round(y, 3)) in key])  # fmt: skip
