@@ -79,7 +79,7 @@ def used_fixes(m: pd.DataFrame) -> str:
     """The fixes the filter used and kept (``lightsout.tracking.filter.kept_fixes``): their mean
     error vector, RMS and the lag-1 autocorrelation of their errors per axis, in frame order (one
     line)."""
-    used = kept_fixes(m.decision.to_numpy())
+    used = kept_fixes(m.decision.to_numpy(), m.n_undone.to_numpy() if "n_undone" in m else None)
     e = np.stack([m.fix_x_m - m.x_m_true, m.fix_y_m - m.y_m_true], 1)[used]
     if len(e) < 3:
         return f"fixes used: {len(e)}"

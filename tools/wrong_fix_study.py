@@ -15,7 +15,9 @@ fuses simulated fixes that contain such wrong fixes:
 * inliers: Gaussian, 1-sigma ``--sigma`` per axis, claiming ``--claimed`` (the closed loop's
   fixes claim about their true spread once ``model_sigma_m`` is added);
 * near misses: single frames displaced 3-8 m (``--near-range``) on ``--near-rate`` of the frames,
-  with an inlier's covariance: the wrong fixes that pass the gate;
+  with an inlier's covariance: the wrong fixes that pass the gate; with ``--near-run N``, runs of
+  N frames displaced alike (one ambiguous region seen N times, as city's closed loop met at 0.5 m
+  cells, docs/tracking.md "Session 26"); ``--near-run 1`` draws exactly what the tool drew before;
 * far outliers: runs of 3 frames displaced 5-25 m starting on ``--far-rate`` of the frames (a
   compact ambiguous region, as ``drift_model_study.py`` plants);
 * a fifth of the frames without a fix (``low_evidence``).
@@ -55,6 +57,10 @@ VARIANTS["drift 0.04 revert 3 nis 9.21"] = {
     "revert_window": 3,
     "revert_nis": 9.21,
 }
+#: the revert rule's depth (how many of the latest accepted fixes one revert may undo)
+for _w in (3, 5):
+    for _n in (1, 2, 3):
+        VARIANTS[f"revert {_w} depth {_n}"] = {"revert_window": _w, "revert_depth": _n}
 
 
 def simulate(
@@ -70,9 +76,9 @@ def simulate(
         a = rng.uniform(0, 2 * np.pi)
         direction = np.array([np.cos(a), np.sin(a)])
         if u < args.near_rate:
-            xy[k] += rng.uniform(*args.near_range) * direction
-            near[k] = True
-            k += 1
+            xy[k : k + args.near_run] += rng.uniform(*args.near_range) * direction
+            near[k : k + args.near_run] = True
+            k += args.near_run
         elif u < args.near_rate + args.far_rate:
             xy[k : k + 3] += rng.uniform(5.0, 25.0) * direction
             k += 3
@@ -116,6 +122,7 @@ def main() -> None:
     ap.add_argument("--claimed", type=float, default=0.8, help="sigma the fixes claim, m")
     ap.add_argument("--near-rate", type=float, default=0.03)
     ap.add_argument("--near-range", type=float, nargs=2, default=[3.0, 8.0])
+    ap.add_argument("--near-run", type=int, default=1, help="frames per near miss")
     ap.add_argument("--far-rate", type=float, default=0.01)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     args = ap.parse_args()

@@ -81,7 +81,8 @@ def read_track(path: str | Path) -> pd.DataFrame:
 def select_frames(track: pd.DataFrame, max_sigma_m: float) -> tuple[pd.DataFrame, dict]:
     """The rows whose fix the filter took with 1-sigma <= ``max_sigma_m``, and why others are out."""
     taken = track.decision.isin(TAKEN).to_numpy()
-    undone = taken & ~kept_fixes(track.decision.to_numpy())
+    n_undone = track.n_undone.to_numpy() if "n_undone" in track else None  # older tables
+    undone = taken & ~kept_fixes(track.decision.to_numpy(), n_undone)
     finite = np.isfinite(track[["x_m", "y_m", "sigma_m"]].to_numpy(float)).all(1)
     tight = finite & (track.sigma_m.to_numpy(float) <= max_sigma_m)
     reasons = {

@@ -136,7 +136,7 @@ def run_closed_loop(
             "cov_xx": P[0, 0], "cov_xy": P[0, 1], "cov_yy": P[1, 1], "sigma_m": filt.sigma_max,
             "pred_x_m": centre[0], "pred_y_m": centre[1], "search_radius_m": radius,
             "fix_status": res.status, "decision": out.decision, "track_status": out.status,
-            "nis": out.nis, "n_since_accept": filt.n_since_accept,
+            "nis": out.nis, "n_undone": out.n_undone, "n_since_accept": filt.n_since_accept,
             **filt.bias_state(),
             "fix_x_m": res.xy[0], "fix_y_m": res.xy[1], "fix_cov_xx": res.cov[0, 0],
             "fix_cov_xy": res.cov[0, 1], "fix_cov_yy": res.cov[1, 1], "fix_reason": res.reason,

@@ -74,8 +74,8 @@ pull the track, as in reacquisition; an error within ``confirm_sigma`` sigmas of
 indistinguishable from the prior's own error with one fix and is accepted. ``confirm_sigma: 0``
 turns the rule off.
 
-Reverting the latest accepted fix
----------------------------------
+Reverting the latest accepted fixes
+-----------------------------------
 A wrong fix close enough to the prediction passes the gate (3-6 m off, measured on the twin's
 closed loops, docs/tracking.md "Session 23"), and a fix is far more precise than the prediction,
 so the state moves most of the way to it; the good fixes that follow are then gated against the
@@ -92,6 +92,13 @@ while the track is anchored keeps an alternative. Unanchored, the state without 
 wide covariance of dead reckoning, within ``revert_nis`` of nearly any fix the search returns, so
 a revert would move the track onto one unconfirmed fix, which the confirmation rule above
 forbids (docs/tracking.md, "Session 25").
+
+Two wrong fixes in a row that agree with each other (one compact ambiguous region seen twice)
+defeat a one-deep rule: the state without the second still holds the first. With
+``revert_depth`` = n the filter keeps up to n alternatives, one per fix accepted (anchored) in the
+window, each the track without that fix *and every fix accepted after it*; a gated fix is checked
+against them newest first and reverts to the first it agrees with, undoing the fewest fixes it can
+(``UpdateOutcome.n_undone``, the tables' ``n_undone`` column, which ``kept_fixes`` reads).
 
 Track status and search radius
 ------------------------------
@@ -144,6 +151,7 @@ Configuration keys (``default_conf``)
 ``confirm_window``      held fixes kept while waiting (the newest).
 ``revert_window``       frames after an accepted fix in which a gated fix may revert it (0 = never).
 ``revert_nis``          how well that fix must agree with the track without the reverted one.
+``revert_depth``        how many of the latest accepted fixes one revert may undo (>= 1).
 ``radius_k``, ``radius_growth_per_reject``, ``radius_min_m``, ``radius_max_m``: the search radius.
 """
 
@@ -181,21 +189,34 @@ TAKEN = ("accepted", "confirmed", "reacquired", "reverted")
 TRACK_STATUSES = ("tracking", "coasting", "dead_reckoning")
 
 
-def kept_fixes(decisions: Sequence[str]) -> np.ndarray:
+def kept_fixes(decisions: Sequence[str], n_undone: Sequence[int] | None = None) -> np.ndarray:
     """Which frames' fixes the filter took and kept, from a run's per-frame decisions.
 
-    A ``reverted`` decision undoes the latest fix taken before it (module docstring), so that
-    frame's fix and the pose written at it were wrong.
+    A ``reverted`` decision undoes the latest ``n_undone`` fixes taken before it (module
+    docstring), so those frames' fixes and the poses written at them were wrong.
+
+    Args:
+        decisions: per-frame decisions (``DECISIONS``).
+        n_undone: per-frame count of fixes a revert undid (the tables' ``n_undone``); ``None``
+            for tables written before ``revert_depth`` existed, whose reverts undid one fix.
 
     Returns:
         Boolean (n,): the decision is in ``TAKEN`` and no later ``reverted`` undid it.
     """
     decisions = np.asarray(decisions, dtype=object)
+    if n_undone is None:
+        n_undone = (decisions == "reverted").astype(int)
+    n_undone = np.asarray(n_undone, dtype=int)
+    if n_undone.shape != decisions.shape:
+        raise ValueError(f"n_undone has shape {n_undone.shape}, decisions {decisions.shape}")
     kept = np.isin(decisions, TAKEN)
     for k in np.flatnonzero(decisions == "reverted"):
         before = np.flatnonzero(kept[:k])
-        if before.size:
-            kept[before[-1]] = False
+        if before.size < n_undone[k]:
+            raise ValueError(
+                f"frame {k}: a revert undid {n_undone[k]} fixes, only {before.size} were kept"
+            )
+        kept[before[before.size - n_undone[k] :]] = False
     return kept
 
 
@@ -222,6 +243,7 @@ default_conf: dict[str, Any] = {
     "confirm_window": 5,
     "revert_window": 0,
     "revert_nis": 5.99,
+    "revert_depth": 1,
     "radius_k": 3.0,
     "radius_growth_per_reject": 0.25,
     "radius_min_m": 10.0,
@@ -299,11 +321,23 @@ class UpdateOutcome:
         decision: one of ``DECISIONS``.
         status: the track status after the update (one of ``TRACK_STATUSES``).
         nis: normalised innovation squared of the fix against the prediction (NaN if not computed).
+        n_undone: how many earlier accepted fixes a ``reverted`` decision undid (0 otherwise).
     """
 
     decision: str
     status: str
     nis: float
+    n_undone: int = 0
+
+
+@dataclass
+class _Alternative:
+    """The track without one accepted fix and every later one (``revert_window``): its state,
+    and its frames since that fix as a recording filter would have kept them."""
+
+    x: np.ndarray
+    P: np.ndarray
+    steps: list[FilterStep]
 
 
 def _rot(psi: float) -> np.ndarray:
@@ -349,6 +383,10 @@ class FixFusionFilter:
             raise ValueError("tracking.filter: vio_bias_states and vio_drift_states are exclusive")
         if c["init_drift_rate_sigma"] < 0 or c["drift_rate_rw_per_m"] < 0:
             raise ValueError("tracking.filter: drift-rate sigmas must be >= 0")
+        if int(c["revert_depth"]) != c["revert_depth"] or c["revert_depth"] < 1:
+            raise ValueError(
+                f"tracking.filter: revert_depth must be an integer >= 1, got {c['revert_depth']}"
+            )
         self.gate = chi2_2dof_quantile(c["gate_prob"])
         self.n_state = 4 if c["vio_bias_states"] or c["vio_drift_states"] else 2
         self.x: np.ndarray | None = None
@@ -360,10 +398,9 @@ class FixFusionFilter:
         # the same for fixes held for confirmation while unanchored
         self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._anchored = False
-        # the state before the latest accepted fix, propagated for ``revert_window`` frames, and
-        # its frames as a recording filter would have kept them (the steps a revert puts back)
-        self._alt: tuple[np.ndarray, np.ndarray] | None = None
-        self._alt_steps: list[FilterStep] = []
+        # the states before the latest accepted fixes (oldest first, at most ``revert_depth``),
+        # each propagated for ``revert_window`` frames without its fix or any later one
+        self._alts: list[_Alternative] = []
         self.counts = dict.fromkeys(DECISIONS, 0)
 
     # ---------------------------------------------------------------- state
@@ -501,13 +538,11 @@ class FixFusionFilter:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
         c = self.conf
         self.x, self.P, F = self._propagate(self.x, self.P, d, dt_s)
-        if self._alt is not None:
-            if len(self._alt_steps) > c["revert_window"]:
-                self._drop_alt()
-            else:
-                xa, Pa, Fa = self._propagate(*self._alt, d, dt_s)
-                self._alt = (xa, Pa)
-                self._alt_steps.append(FilterStep(Fa, xa, Pa, xa.copy(), Pa.copy()))
+        # an alternative older than the window is dropped (the oldest go first)
+        self._alts = [a for a in self._alts if len(a.steps) <= c["revert_window"]]
+        for alt in self._alts:
+            alt.x, alt.P, Fa = self._propagate(alt.x, alt.P, d, dt_s)
+            alt.steps.append(FilterStep(Fa, alt.x, alt.P, alt.x.copy(), alt.P.copy()))
         if (
             self.status == "dead_reckoning"
             and self._rejected
@@ -548,30 +583,34 @@ class FixFusionFilter:
 
     def _start_alt(self) -> None:
         """Keep the state before the fix about to be accepted (``revert_window``)."""
-        self._alt = (self.x.copy(), self.P.copy())
         F = self.steps[-1].F if self.record and self.steps else None
-        self._alt_steps = [
-            FilterStep(F, self.x.copy(), self.P.copy(), self.x.copy(), self.P.copy())
-        ]
+        step = FilterStep(F, self.x.copy(), self.P.copy(), self.x.copy(), self.P.copy())
+        self._alts.append(_Alternative(self.x.copy(), self.P.copy(), [step]))
+        self._alts = self._alts[-self.conf["revert_depth"] :]
 
-    def _revert(self) -> None:
-        """Go back to the track without the latest accepted fix; with ``record`` its frames are
-        replaced by that track's, so a smoother sees the fix as never taken."""
-        self.x, self.P = self._alt
+    def _revert(self, i: int) -> int:
+        """Go back to alternative ``i``, the track without the fix it was kept for and every
+        later one; with ``record`` its frames replace the recorded ones, so a smoother sees
+        those fixes as never taken. Returns how many accepted fixes that undid."""
+        alt = self._alts[i]
+        n_undone = len(self._alts) - i  # one alternative per fix accepted since (module docstring)
+        self.x, self.P = alt.x, alt.P
         if self.record:
-            n = len(self._alt_steps)
-            self.steps[-n:] = self._alt_steps
+            self.steps[-len(alt.steps) :] = alt.steps
         self._drop_alt()
+        return n_undone
 
     def _drop_alt(self) -> None:
-        self._alt = None
-        self._alt_steps = []
+        self._alts = []
 
-    def _alt_nis(self, z: np.ndarray, R: np.ndarray) -> bool:
-        """Whether fix ``z`` lies within ``revert_nis`` of the state without the latest fix."""
-        xa, Pa = self._alt
-        nu = z - xa[:2]
-        return float(nu @ np.linalg.solve(Pa[:2, :2] + R, nu)) <= self.conf["revert_nis"]
+    def _agreeing_alt(self, z: np.ndarray, R: np.ndarray) -> int | None:
+        """The newest alternative that fix ``z`` lies within ``revert_nis`` of, or ``None``."""
+        for i in range(len(self._alts) - 1, -1, -1):
+            nu = z - self._alts[i].x[:2]
+            S = self._alts[i].P[:2, :2] + R
+            if float(nu @ np.linalg.solve(S, nu)) <= self.conf["revert_nis"]:
+                return i
+        return None
 
     def _try_confirm(self, z: np.ndarray, R: np.ndarray) -> bool:
         """Apply a held fix and ``z`` when their implied corrections agree; see the docstring."""
@@ -624,6 +663,7 @@ class FixFusionFilter:
         if fix is not None and not isinstance(fix, Fix):
             fix = Fix.from_row(fix)
         nis = float("nan")
+        n_undone = 0
         if fix is None:
             decision = "no_fix"
         elif fix.status not in FIX_STATUSES:
@@ -649,10 +689,10 @@ class FixFusionFilter:
                         self._drop_alt()
                     self._correct(fix.xy, R)
                     decision = "accepted"
-                elif nis > self.gate and self._alt is not None and self._alt_nis(fix.xy, R):
+                elif nis > self.gate and (i := self._agreeing_alt(fix.xy, R)) is not None:
                     # the fix disagrees with the track but agrees with the track as it would be
-                    # without the latest accepted fix: the odometry sides with it; drop that fix
-                    self._revert()
+                    # without the latest accepted fix(es): the odometry sides with it; drop them
+                    n_undone = self._revert(i)
                     self._correct(fix.xy, R)
                     decision = "reverted"
                 elif nis <= self.gate:
@@ -686,4 +726,4 @@ class FixFusionFilter:
             step = self.steps[-1]
             step.x, step.P = self.x.copy(), self.P.copy()
             step.reset = step.reset or decision == "reacquired"
-        return UpdateOutcome(decision, self.status, nis)
+        return UpdateOutcome(decision, self.status, nis, n_undone)

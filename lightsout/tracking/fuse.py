@@ -46,6 +46,7 @@ FUSED_COLUMNS = [
     "decision",
     "track_status",
     "nis",
+    "n_undone",  # fixes a ``reverted`` decision undid (kept_fixes reads it)
     "n_since_accept",
     "psi_deg",
     "scale_err",
@@ -181,6 +182,7 @@ def fuse(
                 "decision": out.decision,
                 "track_status": out.status,
                 "nis": out.nis,
+                "n_undone": out.n_undone,
                 "n_since_accept": filt.n_since_accept,
                 **filt.bias_state(),
             }

@@ -311,18 +311,22 @@ class TestRevert:
 
     STEP = np.array([20.0, 0.0])
 
-    def _run(self, conf, fixes, record=False, init_sigma=1.0):
-        """Fly east 20 m per frame on exact odometry; ``fixes[k]`` is a position or None."""
+    def _outcomes(self, conf, fixes, record=False, init_sigma=1.0):
+        """Fly east 20 m per frame on exact odometry; ``fixes[k]`` is None, a position (claiming
+        0.5 m) or a (position, claimed sigma) pair."""
         f = FixFusionFilter({"vio_bias_states": True, **conf}, record=record)
         f.initialise([0.0, 0.0], init_sigma)
-        decisions = []
+        outcomes = []
         for k, z in enumerate(fixes):
             if k:
                 f.predict(self.STEP, 1.0)
-            decisions.append(
-                f.update(None if z is None else _fix(z, sigma=0.5, fid=str(k))).decision
-            )
-        return f, decisions
+            xy, sigma = z if isinstance(z, tuple) else (z, 0.5)
+            outcomes.append(f.update(None if z is None else _fix(xy, sigma=sigma, fid=str(k))))
+        return f, outcomes
+
+    def _run(self, conf, fixes, record=False, init_sigma=1.0):
+        f, outcomes = self._outcomes(conf, fixes, record, init_sigma)
+        return f, [o.decision for o in outcomes]
 
     def _fixes(self, wrong_m=5.0, good_at=15):
         truth = [self.STEP * k for k in range(good_at + 1)]
@@ -370,6 +374,68 @@ class TestRevert:
         fixes[15] = fixes[15] + [0.0, -30.0]
         f, dec = self._run({"revert_window": 3}, fixes)
         assert dec[15] == "gated" and f.counts["reverted"] == 0
+
+    def test_depth_one_is_the_default_and_undoes_one_fix(self):
+        f, out = self._outcomes({"revert_window": 3}, self._fixes())
+        f2, out2 = self._outcomes({"revert_window": 3, "revert_depth": 2}, self._fixes())
+        assert [o.n_undone for o in out] == [o.n_undone for o in out2]
+        assert out[15].decision == "reverted" and out[15].n_undone == 1
+        np.testing.assert_allclose(f.x, f2.x, atol=0)
+
+    def _two_wrong(self):
+        """Right fixes to frame 9, none for 4 frames, two wrong fixes that agree, a right one."""
+        fixes = self._fixes(good_at=16)
+        fixes[15] = self.STEP * 15 + [0.0, 5.0]
+        return fixes
+
+    def test_two_agreeing_wrong_fixes_defeat_depth_one(self):
+        f, dec = self._run({"revert_window": 3}, self._two_wrong())
+        assert dec[14:] == ["accepted", "accepted", "gated"]
+        assert np.linalg.norm(f.position - self.STEP * 16) > 3.0
+
+    def test_depth_two_undoes_both(self):
+        """Independent reference: a filter fed the same frames without either wrong fix."""
+        fixes = self._two_wrong()
+        conf = {"revert_window": 3, "revert_depth": 2}
+        f, out = self._outcomes(conf, fixes, record=True)
+        ref, dec_ref = self._run({}, fixes[:14] + [None, None] + fixes[16:], record=True)
+        assert [o.decision for o in out[14:]] == ["accepted", "accepted", "reverted"]
+        assert out[16].n_undone == 2 and dec_ref[16] == "accepted"
+        np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
+        np.testing.assert_allclose(f.P, ref.P, atol=1e-12)
+        xs, Ps = rts_smooth(f.steps)
+        xs_ref, Ps_ref = rts_smooth(ref.steps)
+        np.testing.assert_allclose(xs, xs_ref, atol=1e-9)
+        np.testing.assert_allclose(Ps, Ps_ref, atol=1e-9)
+        kept = kept_fixes([o.decision for o in out], [o.n_undone for o in out])
+        assert not kept[14] and not kept[15] and kept[16] and kept[:10].all()
+        # read without the counts, the revert would seem to undo the second wrong fix only
+        assert kept_fixes([o.decision for o in out])[14]
+
+    def test_a_revert_undoes_the_fewest_fixes_it_can(self):
+        """A loose right fix, a precise wrong one, a precise right one: the third agrees with the
+        track without the wrong fix and with the track without both; only the wrong one goes."""
+        fixes = self._fixes(good_at=16)
+        fixes[14] = (self.STEP * 14, 2.0)
+        fixes[15] = (self.STEP * 15 + [0.0, 3.5], 0.25)
+        fixes[16] = (self.STEP * 16, 0.25)
+        f, out = self._outcomes({"revert_window": 3, "revert_depth": 2}, fixes)
+        assert [o.decision for o in out[14:]] == ["accepted", "accepted", "reverted"]
+        assert out[16].n_undone == 1
+        ref, _ = self._run({}, fixes[:15] + [None] + fixes[16:])
+        np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
+        # the track without both fixes would have taken it too (its NIS is what the filter checks)
+        _, out_both = self._outcomes({}, fixes[:14] + [None, None] + fixes[16:])
+        assert out_both[16].nis <= f.conf["revert_nis"]
+
+    def test_kept_fixes_refuses_counts_that_do_not_add_up(self):
+        with pytest.raises(ValueError, match="undid 2 fixes, only 1"):
+            kept_fixes(["accepted", "gated", "reverted"], [0, 0, 2])
+
+    @pytest.mark.parametrize("depth", [0, 1.5])
+    def test_revert_depth_must_be_a_positive_integer(self, depth):
+        with pytest.raises(ValueError, match="revert_depth"):
+            FixFusionFilter({"revert_depth": depth})
 
     def test_a_fix_taken_unanchored_keeps_no_alternative(self):
         """Unanchored (10 m prior, no fix yet), the state without the first fix is within
