@@ -99,6 +99,11 @@ defeat a one-deep rule: the state without the second still holds the first. With
 window, each the track without that fix *and every fix accepted after it*; a gated fix is checked
 against them newest first and reverts to the first it agrees with, undoing the fewest fixes it can
 (``UpdateOutcome.n_undone``, the tables' ``n_undone`` column, which ``kept_fixes`` reads).
+A revert that would undo n fixes waits for n gated fixes that agree with that alternative (each
+is applied to it as it comes, and the n-th reverts): otherwise one wrong fix, gated against a
+track that two right fixes made tight, could undo both by agreeing with the wide track before
+them. The earlier of those fixes keep their decision ``gated`` (they were gated in flight) and are
+not counted by ``kept_fixes``, though the track after the revert holds them.
 
 Track status and search radius
 ------------------------------
@@ -338,6 +343,7 @@ class _Alternative:
     x: np.ndarray
     P: np.ndarray
     steps: list[FilterStep]
+    votes: int = 0  # gated fixes that agreed with it and were applied to it
 
 
 def _rot(psi: float) -> np.ndarray:
@@ -572,14 +578,20 @@ class FixFusionFilter:
         return float(nu @ np.linalg.solve(S, nu))
 
     def _correct(self, z: np.ndarray, R: np.ndarray) -> None:
+        self.x, self.P = self._corrected(self.x, self.P, z, R)
+
+    def _corrected(
+        self, x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """State ``x``, ``P`` corrected by a position fix ``z`` with covariance ``R``."""
         H = np.zeros((2, self.n_state))
         H[:, :2] = np.eye(2)
-        S = H @ self.P @ H.T + R
-        K = np.linalg.solve(S, H @ self.P).T  # (n, 2); S and P symmetric
-        self.x = self.x + K @ (z - self.x[:2])
+        S = H @ P @ H.T + R
+        K = np.linalg.solve(S, H @ P).T  # (n, 2); S and P symmetric
+        x = x + K @ (z - x[:2])
         A = np.eye(self.n_state) - K @ H
-        self.P = A @ self.P @ A.T + K @ R @ K.T  # Joseph form
-        self.P = 0.5 * (self.P + self.P.T)
+        P = A @ P @ A.T + K @ R @ K.T  # Joseph form
+        return x, 0.5 * (P + P.T)
 
     def _start_alt(self) -> None:
         """Keep the state before the fix about to be accepted (``revert_window``)."""
@@ -692,9 +704,18 @@ class FixFusionFilter:
                 elif nis > self.gate and (i := self._agreeing_alt(fix.xy, R)) is not None:
                     # the fix disagrees with the track but agrees with the track as it would be
                     # without the latest accepted fix(es): the odometry sides with it; drop them
-                    n_undone = self._revert(i)
-                    self._correct(fix.xy, R)
-                    decision = "reverted"
+                    # once as many fixes side with it as it would undo (module docstring)
+                    alt = self._alts[i]
+                    if alt.votes + 1 >= len(self._alts) - i:
+                        n_undone = self._revert(i)
+                        self._correct(fix.xy, R)
+                        decision = "reverted"
+                    else:
+                        alt.votes += 1
+                        alt.x, alt.P = self._corrected(alt.x, alt.P, fix.xy, R)
+                        alt.steps[-1].x, alt.steps[-1].P = alt.x.copy(), alt.P.copy()
+                        decision = "gated"
+                        self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
                 elif nis <= self.gate:
                     if self._try_confirm(fix.xy, R):
                         decision = "confirmed"

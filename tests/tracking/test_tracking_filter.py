@@ -383,24 +383,25 @@ class TestRevert:
         np.testing.assert_allclose(f.x, f2.x, atol=0)
 
     def _two_wrong(self):
-        """Right fixes to frame 9, none for 4 frames, two wrong fixes that agree, a right one."""
-        fixes = self._fixes(good_at=16)
+        """Right fixes to frame 9, none for 4 frames, two wrong fixes that agree, two right."""
+        fixes = self._fixes(good_at=16) + [self.STEP * 17]
         fixes[15] = self.STEP * 15 + [0.0, 5.0]
         return fixes
 
     def test_two_agreeing_wrong_fixes_defeat_depth_one(self):
         f, dec = self._run({"revert_window": 3}, self._two_wrong())
-        assert dec[14:] == ["accepted", "accepted", "gated"]
-        assert np.linalg.norm(f.position - self.STEP * 16) > 3.0
+        assert dec[14:] == ["accepted", "accepted", "gated", "gated"]
+        assert np.linalg.norm(f.position - self.STEP * 17) > 3.0
 
-    def test_depth_two_undoes_both(self):
-        """Independent reference: a filter fed the same frames without either wrong fix."""
+    def test_depth_two_undoes_both_on_the_second_agreeing_fix(self):
+        """Independent reference: a filter fed the same frames without either wrong fix. The
+        first right fix is gated and applied to the alternative; the second reverts."""
         fixes = self._two_wrong()
         conf = {"revert_window": 3, "revert_depth": 2}
         f, out = self._outcomes(conf, fixes, record=True)
         ref, dec_ref = self._run({}, fixes[:14] + [None, None] + fixes[16:], record=True)
-        assert [o.decision for o in out[14:]] == ["accepted", "accepted", "reverted"]
-        assert out[16].n_undone == 2 and dec_ref[16] == "accepted"
+        assert [o.decision for o in out[14:]] == ["accepted", "accepted", "gated", "reverted"]
+        assert out[17].n_undone == 2 and dec_ref[16:] == ["accepted", "accepted"]
         np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
         np.testing.assert_allclose(f.P, ref.P, atol=1e-12)
         xs, Ps = rts_smooth(f.steps)
@@ -408,7 +409,7 @@ class TestRevert:
         np.testing.assert_allclose(xs, xs_ref, atol=1e-9)
         np.testing.assert_allclose(Ps, Ps_ref, atol=1e-9)
         kept = kept_fixes([o.decision for o in out], [o.n_undone for o in out])
-        assert not kept[14] and not kept[15] and kept[16] and kept[:10].all()
+        assert not kept[14:17].any() and kept[17] and kept[:10].all()
         # read without the counts, the revert would seem to undo the second wrong fix only
         assert kept_fixes([o.decision for o in out])[14]
 
@@ -427,6 +428,18 @@ class TestRevert:
         # the track without both fixes would have taken it too (its NIS is what the filter checks)
         _, out_both = self._outcomes({}, fixes[:14] + [None, None] + fixes[16:])
         assert out_both[16].nis <= f.conf["revert_nis"]
+
+    def test_one_fix_cannot_undo_two(self):
+        """Two right fixes, then a wrong one that fits the wide track before them (four frames
+        without a fix) but not the track without the latest: gated, both right fixes kept."""
+        fixes = self._fixes(good_at=16)
+        fixes[14:] = [self.STEP * 14, self.STEP * 15, self.STEP * 16 + [0.0, 4.0]]
+        _, out_both = self._outcomes({}, fixes[:14] + [None, None] + fixes[16:])
+        _, out_one = self._outcomes({}, fixes[:15] + [None] + fixes[16:])
+        assert out_both[16].nis <= 5.99 < out_one[16].nis  # only the track without both fits it
+        f, out = self._outcomes({"revert_window": 3, "revert_depth": 2}, fixes)
+        assert [o.decision for o in out[14:]] == ["accepted", "accepted", "gated"]
+        assert np.linalg.norm(f.position - self.STEP * 16) < 0.5
 
     def test_kept_fixes_refuses_counts_that_do_not_add_up(self):
         with pytest.raises(ValueError, match="undid 2 fixes, only 1"):
