@@ -30,7 +30,10 @@ student:
   preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
   conf: {epochs: 12, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
-  conf: {}
+  # sift_first_octave 0 (session 26; COLMAP's -1 doubles each image first): SfM 1.7-2.0 times
+  # faster on the default sites (2.1 minutes in all), the cameras' errors within 1.5 mm of -1's
+  # (docs/mapping.md, "Session 26"); a weakly textured real flight may want -1 back
+  conf: {sift_first_octave: 0}
   # cell_m 0.5 (session 25; the library's): the map's 10% kept-fraction target is met on every site
   # (2.5-7.3% kept, against 5.2-14.6% at 1 m), 2.5 minutes more in all with session 25's faster
   # sweep; on two runs city's closed loop had an excursion that 1 m cells did not (docs/mapping.md,
@@ -74,7 +77,11 @@ track:
     # the pipeline ran with them (tools/wrong_fix_study.py; docs/tracking.md, "Session 24")
     # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
     # 6); on session 6's pier the track sat 12-14 m off for the three frames more that six took
-    filter: {vio_bias_states: true, drift_per_m: 0.04, revert_window: 3, reacquire_n: 3}
+    # revert_depth: 2 (session 26; library default 1): a revert may undo the latest two accepted
+    # fixes, once two gated fixes fit the track without them (two wrong fixes in a row on session
+    # 25's city; on simulated closed loops equal to depth 1 with single wrong fixes and
+    # 0.01-0.04 m better with pairs; docs/tracking.md, "Session 26")
+    filter: {vio_bias_states: true, drift_per_m: 0.04, revert_window: 3, revert_depth: 2, reacquire_n: 3}
     # closed loop: each frame's search centred on the filter's prediction, radius
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     # (the closed loop's own localiser takes the localize stage's model_sigma_m, repeated here

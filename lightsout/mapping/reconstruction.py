@@ -19,6 +19,10 @@ Outputs (``main``)::
 Configuration (``default_conf``; presets in ``confs``):
     max_image_size: SIFT on images downscaled to this longest side (px).
     max_num_features: SIFT features per image.
+    sift_first_octave: SIFT's first octave: -1 (COLMAP's default) doubles the image first and also
+        finds the features finer than octave 0's base blur; 0 starts at the image's own size:
+        on the default twin sites extraction 2.4-2.7 and the whole SfM 1.7-2.0 times faster,
+        the cameras' errors within 1.5 mm of -1's (docs/mapping.md, "Session 26").
     matching: ``auto`` (exhaustive up to ``exhaustive_max`` images, else spatial), ``exhaustive``,
         ``spatial`` (``spatial_neighbours`` GPS-nearest images per image) or ``sequential``
         (``sequential_overlap``).
@@ -65,6 +69,7 @@ from __future__ import annotations
 import logging
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,6 +88,7 @@ logger = logging.getLogger(__name__)
 default_conf = {
     "max_image_size": 1600,
     "max_num_features": 8192,
+    "sift_first_octave": -1,
     "matching": "auto",
     "exhaustive_max": 40,
     "spatial_neighbours": 12,
@@ -155,6 +161,48 @@ class ImageSet:
     frame_ids: list[str] | None = None
     R_world_from_cam: np.ndarray | None = None
     position_sources: list[str] | None = None
+
+
+def extract_features(
+    db: Path, images: ImageSet, conf: dict, lap: Callable[[str], None] | None = None
+) -> None:
+    """Import ``images`` into a new COLMAP database ``db`` and extract their SIFT features.
+
+    Args:
+        db: the database file to create.
+        images: the images, their folder and camera.
+        conf: a resolved ``default_conf`` (``max_image_size``, ``max_num_features``,
+            ``sift_first_octave``, ``extraction_threads``, ``camera_model``).
+        lap: called with ``"import"`` and ``"extract"`` as each step ends (step timing).
+    """
+    import pycolmap
+
+    lap = lap or (lambda step: None)
+    reader = pycolmap.ImageReaderOptions()
+    if images.camera is not None:
+        model, params = images.camera.to_colmap()
+        reader.camera_model = model
+        reader.camera_params = ",".join(f"{p:.10g}" for p in params)
+    else:
+        reader.camera_model = conf["camera_model"]
+    # Import first, in the given order: image ids then do not depend on which extraction
+    # thread finishes first.
+    pycolmap.Database.open(str(db)).close()
+    pycolmap.import_images(
+        db, images.image_dir, camera_mode=pycolmap.CameraMode.SINGLE,
+        image_names=images.names, options=reader,
+    )  # fmt: skip
+    lap("import")
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads = int(conf["extraction_threads"])
+    ext.max_image_size = int(conf["max_image_size"])
+    ext.sift.max_num_features = int(conf["max_num_features"])
+    ext.sift.first_octave = int(conf["sift_first_octave"])
+    pycolmap.extract_features(
+        db, images.image_dir, image_names=images.names, camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu,
+    )  # fmt: skip
+    lap("extract")
 
 
 def image_set_from_flight(flight_dir: str | Path, camera: str = "rgb") -> ImageSet:
@@ -292,30 +340,7 @@ def main(conf: dict | None, images: ImageSet, out_dir: str | Path, overwrite: bo
     try:
         db = work / "database.db"
         pycolmap.set_random_seed(int(conf["seed"]))
-        reader = pycolmap.ImageReaderOptions()
-        if images.camera is not None:
-            model, params = images.camera.to_colmap()
-            reader.camera_model = model
-            reader.camera_params = ",".join(f"{p:.10g}" for p in params)
-        else:
-            reader.camera_model = conf["camera_model"]
-        # Import first, in the given order: image ids then do not depend on which extraction
-        # thread finishes first.
-        pycolmap.Database.open(str(db)).close()
-        pycolmap.import_images(
-            db, images.image_dir, camera_mode=pycolmap.CameraMode.SINGLE,
-            image_names=images.names, options=reader,
-        )  # fmt: skip
-        lap("import")
-        ext = pycolmap.FeatureExtractionOptions()
-        ext.num_threads = int(conf["extraction_threads"])
-        ext.max_image_size = int(conf["max_image_size"])
-        ext.sift.max_num_features = int(conf["max_num_features"])
-        pycolmap.extract_features(
-            db, images.image_dir, image_names=images.names, camera_mode=pycolmap.CameraMode.SINGLE,
-            reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu,
-        )  # fmt: skip
-        lap("extract")
+        extract_features(db, images, conf, lap)
         mopt = pycolmap.FeatureMatchingOptions()
         mopt.num_threads = int(conf["matching_threads"])
         vopt = pycolmap.TwoViewGeometryOptions()

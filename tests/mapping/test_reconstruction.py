@@ -120,3 +120,30 @@ def test_camera_accuracy_hand_worked():
     assert acc["vertical_rmse_m"] == pytest.approx(np.sqrt(0.5))
     assert acc["rotation_max_deg"] == pytest.approx(10.0)
     assert acc["rotation_median_deg"] == pytest.approx(5.0)
+
+
+def test_first_octave_minus_one_finds_the_finer_features(tmp_path):
+    """SIFT's octave -1 runs on the image doubled: it finds features at scales octave 0 cannot
+    (keypoint scale below about 1.6 px, the base blur of octave 0) and more of them."""
+    import cv2
+    import pycolmap
+
+    from lightsout.geometry.geodesy import LocalFrame
+    from lightsout.mapping.reconstruction import ImageSet, default_conf, extract_features
+
+    rng = np.random.default_rng(0)
+    noise = rng.random((256, 320)).astype(np.float32)
+    img = sum(cv2.GaussianBlur(noise, (0, 0), s) * s for s in (0.7, 1.5, 3.0))
+    img = (255 * (img - img.min()) / np.ptp(img)).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    ims = ImageSet(tmp_path, ["a.png"], np.zeros((1, 3)), None, LocalFrame(0, 0, 0))
+    scales = {}
+    for octave in (-1, 0):
+        db = tmp_path / f"db{octave}.db"
+        extract_features(db, ims, {**default_conf, "sift_first_octave": octave})
+        with pycolmap.Database.open(str(db)) as d:
+            kp = d.read_keypoints(d.read_all_images()[0].image_id)
+        # COLMAP's keypoints are affine frames (x, y, a11, a12, a21, a22): scale = sqrt|det|
+        scales[octave] = np.sqrt(np.abs(kp[:, 2] * kp[:, 5] - kp[:, 3] * kp[:, 4]))
+    assert len(scales[-1]) > len(scales[0]) > 50
+    assert scales[0].min() > 1.5 > scales[-1].min()
