@@ -30,10 +30,10 @@ student:
   preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
   conf: {epochs: 12, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
-  # sift_first_octave 0 (session 26; COLMAP's -1 doubles each image first): SfM 1.7-2.0 times
-  # faster on the default sites (2.1 minutes in all), the cameras' errors within 1.5 mm of -1's
-  # (docs/mapping.md, "Session 26"); a weakly textured real flight may want -1 back
-  conf: {sift_first_octave: 0}
+  # sift_first_octave: 0 would make the SfM 1.7-2.0 times faster on the default sites (2.1
+  # minutes in all) with the cameras' errors within 1.5 mm, but on its one pipeline run vic's
+  # closed loop failed (10.13 m; docs/mapping.md, "Session 26"): kept at COLMAP's -1
+  conf: {}
   # cell_m 0.5 (session 25; the library's): the map's 10% kept-fraction target is met on every site
   # (2.5-7.3% kept, against 5.2-14.6% at 1 m), 2.5 minutes more in all with session 25's faster
   # sweep; on two runs city's closed loop had an excursion that 1 m cells did not (docs/mapping.md,
