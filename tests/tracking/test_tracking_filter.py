@@ -340,14 +340,19 @@ class TestRevert:
         f, dec = self._run({"revert_window": 3}, fixes, record=True)
         ref, dec_ref = self._run({}, fixes[:14] + [None] + fixes[15:], record=True)
         assert dec[14] == "accepted" and dec[15] == "reverted" and dec_ref[15] == "accepted"
+        self._assert_same_track(f, ref)
+        assert f.counts["reverted"] == 1
+
+    @staticmethod
+    def _assert_same_track(f, ref):
+        """State, covariance and smoothed track equal: the recorded frames are the reference's,
+        so the smoother never sees the undone fixes."""
         np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
         np.testing.assert_allclose(f.P, ref.P, atol=1e-12)
-        # the recorded frames are the reference's, so the smoother never sees the wrong fix
         xs, Ps = rts_smooth(f.steps)
         xs_ref, Ps_ref = rts_smooth(ref.steps)
         np.testing.assert_allclose(xs, xs_ref, atol=1e-9)
         np.testing.assert_allclose(Ps, Ps_ref, atol=1e-9)
-        assert f.counts["reverted"] == 1
 
     def test_without_the_rule_the_good_fix_is_gated(self):
         f, dec = self._run({}, self._fixes())
@@ -402,12 +407,7 @@ class TestRevert:
         ref, dec_ref = self._run({}, fixes[:14] + [None, None] + fixes[16:], record=True)
         assert [o.decision for o in out[14:]] == ["accepted", "accepted", "gated", "reverted"]
         assert out[17].n_undone == 2 and dec_ref[16:] == ["accepted", "accepted"]
-        np.testing.assert_allclose(f.x, ref.x, atol=1e-12)
-        np.testing.assert_allclose(f.P, ref.P, atol=1e-12)
-        xs, Ps = rts_smooth(f.steps)
-        xs_ref, Ps_ref = rts_smooth(ref.steps)
-        np.testing.assert_allclose(xs, xs_ref, atol=1e-9)
-        np.testing.assert_allclose(Ps, Ps_ref, atol=1e-9)
+        self._assert_same_track(f, ref)
         kept = kept_fixes([o.decision for o in out], [o.n_undone for o in out])
         assert not kept[14:17].any() and kept[17] and kept[:10].all()
         # read without the counts, the revert would seem to undo the second wrong fix only
