@@ -42,6 +42,18 @@ def test_select_frames_drops_the_fix_a_revert_undid():
     assert reasons == {"fix_not_taken": 1, "fix_reverted": 1, "sigma_above_max": 0}
 
 
+def test_select_frames_reads_how_many_fixes_a_revert_undid():
+    """A track's ``n_undone`` column: the revert at frame 3 undid frames 1 and 2 (depth 2)."""
+    track = pd.DataFrame({
+        "frame_id": ["0", "1", "2", "3"], "x_m": [0.0] * 4, "y_m": [0.0] * 4,
+        "sigma_m": [0.5] * 4, "decision": ["accepted", "accepted", "accepted", "reverted"],
+        "n_undone": [0, 0, 0, 2],
+    })  # fmt: skip
+    used, reasons = night_set.select_frames(track, max_sigma_m=1.5)
+    assert used.frame_id.tolist() == ["0", "3"]
+    assert reasons == {"fix_not_taken": 0, "fix_reverted": 2, "sigma_above_max": 0}
+
+
 @pytest.fixture(scope="module")
 def oracle_map(tiny_site, tmp_path_factory):
     """The twin's true top surface as a labelled map (what a perfect fusion would give)."""
