@@ -615,6 +615,13 @@ class FixFusionFilter:
     def _drop_alt(self) -> None:
         self._alts = []
 
+    def _vote(self, i: int, z: np.ndarray, R: np.ndarray) -> None:
+        """Apply gated fix ``z`` to alternative ``i`` and count it towards reverting to it."""
+        alt = self._alts[i]
+        alt.votes += 1
+        alt.x, alt.P = self._corrected(alt.x, alt.P, z, R)
+        alt.steps[-1].x, alt.steps[-1].P = alt.x.copy(), alt.P.copy()
+
     def _agreeing_alt(self, z: np.ndarray, R: np.ndarray) -> int | None:
         """The newest alternative that fix ``z`` lies within ``revert_nis`` of, or ``None``."""
         for i in range(len(self._alts) - 1, -1, -1):
@@ -691,6 +698,9 @@ class FixFusionFilter:
                 nis = self._nis(fix.xy, R)
                 cs = self.conf["confirm_sigma"]
                 needs_confirm = cs > 0 and not self.anchored and nis > cs**2
+                # a gated fix may agree with the track as it would be without the latest
+                # accepted fix(es): the odometry sides with it (module docstring)
+                agree = self._agreeing_alt(fix.xy, R) if nis > self.gate else None
                 if nis <= self.gate and not needs_confirm:
                     # only an anchored track keeps the state without this fix: unanchored, that
                     # state's wide covariance admits nearly any later fix, and a revert would
@@ -701,21 +711,11 @@ class FixFusionFilter:
                         self._drop_alt()
                     self._correct(fix.xy, R)
                     decision = "accepted"
-                elif nis > self.gate and (i := self._agreeing_alt(fix.xy, R)) is not None:
-                    # the fix disagrees with the track but agrees with the track as it would be
-                    # without the latest accepted fix(es): the odometry sides with it; drop them
-                    # once as many fixes side with it as it would undo (module docstring)
-                    alt = self._alts[i]
-                    if alt.votes + 1 >= len(self._alts) - i:
-                        n_undone = self._revert(i)
-                        self._correct(fix.xy, R)
-                        decision = "reverted"
-                    else:
-                        alt.votes += 1
-                        alt.x, alt.P = self._corrected(alt.x, alt.P, fix.xy, R)
-                        alt.steps[-1].x, alt.steps[-1].P = alt.x.copy(), alt.P.copy()
-                        decision = "gated"
-                        self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
+                elif agree is not None and self._alts[agree].votes + 1 >= len(self._alts) - agree:
+                    # as many fixes side with that track as the revert undoes: drop them
+                    n_undone = self._revert(agree)
+                    self._correct(fix.xy, R)
+                    decision = "reverted"
                 elif nis <= self.gate:
                     if self._try_confirm(fix.xy, R):
                         decision = "confirmed"
@@ -726,6 +726,8 @@ class FixFusionFilter:
                 else:
                     decision = "gated"
                     self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
+                    if agree is not None:  # a vote for a deeper revert, applied to its track
+                        self._vote(agree, fix.xy, R)
         if decision == "confirmed":
             self._drop_alt()
         if decision in ("accepted", "confirmed", "reverted"):
