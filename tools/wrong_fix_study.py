@@ -18,8 +18,12 @@ fuses simulated fixes that contain such wrong fixes:
   with an inlier's covariance: the wrong fixes that pass the gate; with ``--near-run N``, runs of
   N frames displaced alike (one ambiguous region seen N times, as city's closed loop met at 0.5 m
   cells, docs/tracking.md "Session 26"); ``--near-run 1`` draws exactly what the tool drew before;
-* far outliers: runs of 3 frames displaced 5-25 m starting on ``--far-rate`` of the frames (a
-  compact ambiguous region, as ``drift_model_study.py`` plants);
+* far outliers: runs of 3 frames (``--far-run``) displaced 5-25 m (``--far-range``) starting on
+  ``--far-rate`` of the frames (a compact ambiguous region, as ``drift_model_study.py`` plants);
+  with ``--far-spread S`` each frame of a run is displaced, besides, by its own Gaussian offset
+  of 1-sigma S m per axis (an ambiguous stretch whose wrong optima wander, as vic's closed loop
+  met on the octave-0 map, docs/tracking.md "Session 27"); ``--far-spread 0`` draws exactly what
+  the tool drew before;
 * a fifth of the frames without a fix (``low_evidence``).
 
 The fixes are fed in closed loop: each frame's search is the square about the filter's
@@ -80,8 +84,11 @@ def simulate(
             near[k : k + args.near_run] = True
             k += args.near_run
         elif u < args.near_rate + args.far_rate:
-            xy[k : k + 3] += rng.uniform(5.0, 25.0) * direction
-            k += 3
+            run = xy[k : k + args.far_run]
+            run += rng.uniform(*args.far_range) * direction
+            if args.far_spread > 0:
+                run += rng.normal(size=run.shape) * args.far_spread
+            k += args.far_run
         else:
             k += 1
     fixes, drop = fixes_table(truth, xy, args.claimed, rng, drop_rate=0.2)
@@ -90,15 +97,17 @@ def simulate(
 
 def closed_loop(
     fixes: pd.DataFrame, prior: pd.DataFrame, txy: np.ndarray, conf: dict
-) -> np.ndarray:
+) -> tuple[np.ndarray, int, int]:
     """The closed loop over simulated fixes: each frame's fix exists only inside the square search
     about the filter's prediction (one outside it is reported ``ambiguous``, as the localiser
-    flags an optimum on the border of its grid); returns the causal track's error per frame."""
+    flags an optimum on the border of its grid); returns the causal track's error per frame, how
+    many times the track re-initialised, and how many of those were onto a fix over 5 m off."""
     filt = FixFusionFilter(conf)
     pxy = prior[["x_m", "y_m"]].to_numpy(float)
     t = prior.time_s.to_numpy(float)
     filt.initialise(pxy[0])
     err = np.zeros(len(pxy))
+    n_reacq = n_wrong = 0
     for k, row in enumerate(fixes.to_dict("records")):
         if k == 0:
             centre, radius = filt.position, filt.search_radius()
@@ -107,9 +116,11 @@ def closed_loop(
         fix = Fix.from_row(row)
         if fix.status == "ok" and np.max(np.abs(fix.xy - centre)) > radius:
             fix = Fix(fix.frame_id, "ambiguous", np.full(2, np.nan), np.full((2, 2), np.nan))
-        filt.update(fix)
+        if filt.update(fix).decision == "reacquired":
+            n_reacq += 1
+            n_wrong += int(np.linalg.norm(fix.xy - txy[k]) > 5.0)
         err[k] = float(np.linalg.norm(filt.position - txy[k]))
-    return err
+    return err, n_reacq, n_wrong
 
 
 def main() -> None:
@@ -124,6 +135,9 @@ def main() -> None:
     ap.add_argument("--near-range", type=float, nargs=2, default=[3.0, 8.0])
     ap.add_argument("--near-run", type=int, default=1, help="frames per near miss")
     ap.add_argument("--far-rate", type=float, default=0.01)
+    ap.add_argument("--far-run", type=int, default=3, help="frames per far outlier run")
+    ap.add_argument("--far-range", type=float, nargs=2, default=[5.0, 25.0])
+    ap.add_argument("--far-spread", type=float, default=0.0, help="per-frame 1-sigma, m")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     args = ap.parse_args()
     stage = (yaml.safe_load(args.params.read_text()).get("track") or {}).get("conf") or {}
@@ -145,7 +159,7 @@ def main() -> None:
             for k in np.flatnonzero(near):
                 after[k : k + 11] = True
             for name in args.variants:
-                err = closed_loop(fixes, prior, txy, {**base, **VARIANTS[name]})
+                err, n_reacq, n_wrong = closed_loop(fixes, prior, txy, {**base, **VARIANTS[name]})
                 rows.append(
                     {
                         "site": site,
@@ -154,6 +168,8 @@ def main() -> None:
                         "over5": float(np.mean(err > 5.0)),
                         "over5_after_near": int(np.sum((err > 5.0) & after)),
                         "n_near": int(near.sum()),
+                        "n_reacq": n_reacq,
+                        "n_wrong_reacq": n_wrong,
                     }
                 )
     df = pd.DataFrame(rows)
@@ -165,10 +181,12 @@ def main() -> None:
             "% > 5 m": 100 * g.over5.mean(),
             ">5 m after near miss": g.over5_after_near.mean(),
             "near misses": g.n_near.mean(),
+            "re-inits": g.n_reacq.mean(),
+            "onto wrong fixes": g.n_wrong_reacq.mean(),
         }
     )
     with pd.option_context(
-        "display.width", 200, "display.max_columns", 10, "display.float_format", "{:.2f}".format
+        "display.width", 200, "display.max_columns", 12, "display.float_format", "{:.2f}".format
     ):
         print(table)
 

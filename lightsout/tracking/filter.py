@@ -63,7 +63,8 @@ when its innovation is within ``confirm_sigma`` standard deviations of the predi
 ``held``, state untouched) until a later fix agrees with it: their implied corrections
 ``z - x_pred`` (each against the prediction at its own frame, so the odometry cancels) lie within
 the chi-square gate of each other under the covariance ``R_1 + R_2 + (P_2 - P_1)`` (the two fixes
-and the drift accumulated in between). The agreeing fix is then **confirmed** (decision
+and the drift accumulated in between, by the odometry model alone: see "Track status" below for
+why the dead-reckoning inflation is left out). The agreeing fix is then **confirmed** (decision
 ``confirmed``): the held fix is applied first, carried forward as the correction it implied with its
 covariance plus the drift accumulated since, then the new fix. A fix within the confirmation gate
 is accepted as before and drops the held ones (fix and prior agree). Up to ``confirm_window`` held
@@ -120,8 +121,14 @@ pass the gate and confirmation at once, measured on the twin's west flight), so 
 by itself within a bounded number of frames; in addition, when the last ``reacquire_n`` rejected
 fixes agree with each other (their implied corrections lie within the chi-square gate of their
 mean) the filter re-initialises on the latest of them: this is how it recovers after having locked
-onto a wrong position. The price: a run of ``dead_reckoning_after + reacquire_n`` consistently
-wrong fixes (one compact ambiguous region) can pull the track onto them.
+onto a wrong position. The spread this test allows is each fix's covariance plus the drift the
+odometry model accumulates over the window, *without* the dead-reckoning inflation: the
+inflation widens the gate because the absolute position may be worse than the model says, but
+how far two fixes a few frames apart may disagree is the odometry's relative error over those
+frames. Until session 27 the test used the inflated covariance, which after a few frames of
+inflation let fixes that wandered by 10 m pass as one position (vic's closed loop on the octave-0
+map, docs/tracking.md "Session 27"). The price: a run of ``dead_reckoning_after + reacquire_n``
+consistently wrong fixes (one compact ambiguous region) can pull the track onto them.
 
 The recommended search region for the next frame is centred on the prediction with radius::
 
@@ -403,6 +410,10 @@ class FixFusionFilter:
         self._rejected: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         # the same for fixes held for confirmation while unanchored
         self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        # the covariance as the odometry model alone would have grown it since the last
+        # correction, without the dead-reckoning inflation: how far two fixes' corrections may
+        # differ is the odometry's doing, not the inflation's (module docstring)
+        self._P_odo: np.ndarray | None = None
         self._anchored = False
         # the states before the latest accepted fixes (oldest first, at most ``revert_depth``),
         # each propagated for ``revert_window`` frames without its fix or any later one
@@ -429,6 +440,7 @@ class FixFusionFilter:
         self._rejected = []
         self._held = []
         self._anchored = False
+        self._P_odo = self.P.copy()
         self._drop_alt()
         self._record_step(None)
 
@@ -543,7 +555,10 @@ class FixFusionFilter:
         if not dt_s >= 0.0:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
         c = self.conf
-        self.x, self.P, F = self._propagate(self.x, self.P, d, dt_s)
+        x_before = self.x
+        self.x, self.P, F = self._propagate(x_before, self.P, d, dt_s)
+        P_odo = self._propagate(x_before, self._P_odo, d, dt_s)[1]
+        self._P_odo = 0.5 * (P_odo + P_odo.T)
         # an alternative older than the window is dropped (the oldest go first)
         self._alts = [a for a in self._alts if len(a.steps) <= c["revert_window"]]
         for alt in self._alts:
@@ -634,7 +649,7 @@ class FixFusionFilter:
     def _try_confirm(self, z: np.ndarray, R: np.ndarray) -> bool:
         """Apply a held fix and ``z`` when their implied corrections agree; see the docstring."""
         c = z - self.x[:2]
-        P_now = self.P[:2, :2]
+        P_now = self._P_odo[:2, :2]
         for k in range(len(self._held) - 1, -1, -1):
             c1, R1, P1 = self._held[k]
             drift = P_now - P1
@@ -654,8 +669,9 @@ class FixFusionFilter:
         window = self._rejected[-n:]
         zs = np.stack([z for z, _, _ in window])
         mean = zs.mean(axis=0)
-        # spread allowed: each fix's covariance plus the odometry drift accumulated over the window
-        P_drift = self.P[:2, :2] - window[0][2]
+        # spread allowed: each fix's covariance plus the odometry drift accumulated over the
+        # window, by the odometry model alone (the inflation widens the gate, not this test)
+        P_drift = self._P_odo[:2, :2] - window[0][2]
         for z, R, _ in window:
             S = R + P_drift
             if float((z - mean) @ np.linalg.solve(S, z - mean)) > self.gate:
@@ -721,11 +737,11 @@ class FixFusionFilter:
                         decision = "confirmed"
                     else:
                         decision = "held"
-                        self._held.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
+                        self._held.append((fix.xy - self.x[:2], R, self._P_odo[:2, :2].copy()))
                         self._held = self._held[-self.conf["confirm_window"] :]
                 else:
                     decision = "gated"
-                    self._rejected.append((fix.xy - self.x[:2], R, self.P[:2, :2].copy()))
+                    self._rejected.append((fix.xy - self.x[:2], R, self._P_odo[:2, :2].copy()))
                     if agree is not None:  # a vote for a deeper revert, applied to its track
                         self._vote(agree, fix.xy, R)
         if decision == "confirmed":
@@ -744,6 +760,8 @@ class FixFusionFilter:
                 self._rejected = []
                 self._held = []
                 self._anchored = True
+        if decision in TAKEN:
+            self._P_odo = self.P.copy()
         self.counts[decision] += 1
         if self.record and self.steps:
             step = self.steps[-1]

@@ -181,6 +181,50 @@ class TestGatingAndStatus:
         assert "reacquired" in decisions
         assert np.linalg.norm(f.position - truth) < 3.0
 
+    @staticmethod
+    def _locked_run(offsets, inflation):
+        """A filter locked 0.5 m-tight at the truth, fed gated fixes 200 m off plus ``offsets``
+        (one (2,) per frame, 10 m steps); returns the decisions."""
+        conf = {
+            "drift_per_m": 0.03,
+            "drift_var_per_s": 0.0,
+            "dead_reckoning_after": 3,
+            "dead_reckoning_inflation": inflation,
+            "reacquire_n": 3,
+            "radius_max_m": 80.0,
+        }
+        f = FixFusionFilter(conf)
+        f.initialise([0.0, 0.0], 0.5)
+        truth, decisions = np.zeros(2), []
+        for k, off in enumerate(offsets):
+            truth = truth + [10.0, 0.0]
+            f.predict(np.array([10.0, 0.0]))
+            fix = _fix(truth + [0.0, 200.0] + off, sigma=0.5, fid=str(k))
+            decisions.append(f.update(fix).decision)
+        return decisions
+
+    def test_reacquisition_is_not_loosened_by_the_inflation(self):
+        """The re-acquisition test allows the fixes' corrections to differ by their covariances
+        and the odometry model's drift over the window, whatever the dead-reckoning inflation has
+        done to the gate: consistent fixes re-initialise on the same frame at any inflation, and
+        fixes that wander by metres do not, though the inflated covariance would have let them."""
+        rng = np.random.default_rng(5)
+        steady = rng.normal(size=(12, 2)) * 0.2
+        first = [self._locked_run(steady, a).index("reacquired") for a in (1.0, 1.2, 1.5)]
+        # dead reckoning from the third gated fix, the reacquisition test on it
+        assert first == [2, 2, 2]
+        # a fix 8 m from the one before, alternating: hand-computed, the test's statistic for
+        # the window (each correction against the mean, covariance R + drift over two steps)
+        wander = np.array([[0.0, 8.0 * (k % 2)] for k in range(20)])
+        R, drift = 0.25, 2 * (0.03 * 10.0) ** 2
+        zs = wander[-3:]
+        nis = ((zs - zs.mean(axis=0)) ** 2).sum(axis=1) / (R + drift)
+        assert nis.max() > 3 * chi2_2dof_quantile(0.999)
+        for a in (1.0, 1.5):
+            assert "reacquired" not in self._locked_run(wander, a)
+        # what the inflated covariance would have allowed after 20 frames at 1.5 per frame
+        assert (0.5**2 + 20 * (0.03 * 10.0) ** 2) * 1.5**17 > 30 * (R + drift)
+
 
 class TestBiasStates:
     def test_heading_bias_is_estimated(self):
