@@ -225,6 +225,37 @@ class TestGatingAndStatus:
         # what the inflated covariance would have allowed after 20 frames at 1.5 per frame
         assert (0.5**2 + 20 * (0.03 * 10.0) ** 2) * 1.5**17 > 30 * (R + drift)
 
+    @pytest.mark.parametrize("dx, confirmed", [(0.5, True), (5.0, False)])
+    def test_confirmation_is_not_loosened_by_the_inflation(self, dx, confirmed):
+        """In dead reckoning after gated fixes (the covariance inflated 1.5 times a frame), a fix
+        3 sigma out is held; the next confirms it only if their corrections differ by what the
+        two fixes and one step of odometry allow (R1 + R2 + (0.03 * 10)^2 per axis: 0.5 m passes,
+        5 m, NIS 42, does not), not by the inflation's growth of the covariance in between."""
+        conf = {
+            "drift_per_m": 0.03,
+            "drift_var_per_s": 0.0,
+            "dead_reckoning_after": 3,
+            "dead_reckoning_inflation": 1.5,
+            "reacquire_n": 0,
+        }
+        f = FixFusionFilter(conf)
+        f.initialise([0.0, 0.0], 0.5)
+        truth = np.zeros(2)
+        for k in range(8):
+            truth = truth + [10.0, 0.0]
+            f.predict(np.array([10.0, 0.0]))
+            assert f.update(_fix(truth + [0.0, 200.0], sigma=0.5, fid=str(k))).decision == "gated"
+        f.predict(np.array([10.0, 0.0]))
+        s = f.sigma_max
+        assert f.update(_fix(f.position + [0.0, 3.0 * s], sigma=0.5)).decision == "held"
+        f.predict(np.array([10.0, 0.0]))
+        out = f.update(_fix(f.position + [dx, 3.0 * s], sigma=0.5))
+        # both fixes within the gate of the inflated prediction, beyond the 2-sigma confirmation
+        assert 4.0 < out.nis < chi2_2dof_quantile(0.999)
+        nis_pair = dx**2 / (0.25 + 0.25 + (0.03 * 10.0) ** 2)
+        assert (nis_pair <= chi2_2dof_quantile(0.999)) == confirmed
+        assert out.decision == ("confirmed" if confirmed else "held")
+
 
 class TestBiasStates:
     def test_heading_bias_is_estimated(self):
