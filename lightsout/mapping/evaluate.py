@@ -40,6 +40,42 @@ def cloud_accuracy(
     }
 
 
+def height_accuracy(xyz: np.ndarray, true_z: np.ndarray) -> dict[str, float]:
+    """Height errors of a cloud against the true surface height under each of its points.
+
+    The distance to the nearest *sample* of the true surface (``cloud_accuracy``) has a floor
+    set by the samples' spacing, and where the cloud lies on a regular grid its median follows
+    the grid's phase against the samples' (on a 0.25 m sampling, 0.07 or 0.13 m for clouds
+    with the same heights, docs/mapping.md "The dense cloud's error"). This one does not:
+    ``true_z`` is the surface's own height at each point's x, y (the twin's
+    ``surface_height_at``), as a DSM comparison measures it.
+
+    Args:
+        xyz: (N, 3) reconstructed points.
+        true_z: (N,) true surface height at each point's x, y (NaN off the surface).
+
+    Returns:
+        ``median_m``, ``p90_m``, ``mean_m`` of ``|z - true_z|``, ``bias_m`` (the median of
+        ``z - true_z``), ``share_within_20cm`` (the share within 0.2 m), and the points compared.
+    """
+    true_z = np.asarray(true_z, dtype=float).reshape(-1)
+    if len(true_z) != len(xyz):
+        raise ValueError(f"height_accuracy: {len(xyz)} points but {len(true_z)} true heights")
+    ok = np.isfinite(true_z)
+    if not ok.any():
+        raise ValueError("height_accuracy: no point lies over the true surface")
+    dz = xyz[ok, 2] - true_z[ok]
+    a = np.abs(dz)
+    return {
+        "num_points": int(ok.sum()),
+        "median_m": float(np.median(a)),
+        "p90_m": float(np.percentile(a, 90)),
+        "mean_m": float(a.mean()),
+        "bias_m": float(np.median(dz)),
+        "share_within_20cm": float(np.mean(a <= 0.2)),
+    }
+
+
 def label_agreement(
     xyz: np.ndarray,
     cls: np.ndarray,
@@ -124,13 +160,14 @@ def evaluate_twin(
         map_dir: ``lightsout fuse`` output, optional.
 
     Returns:
-        ``{"sparse": ..., "dense": ..., "labelled": ..., "edges": ...}`` (the parts that exist).
+        ``{"sparse": ..., "dense": ..., "dense_height": ..., "labelled": ..., "edges": ...}``
+        (the parts that exist).
     """
     import yaml
 
     from ..geometry.geodesy import LocalFrame
     from ..semantic_map import read_map
-    from ..twin import sample_surface_points
+    from ..twin import sample_surface_points, surface_height_at
     from .colmap_io import model_points
     from .import_cloud import read_cloud
 
@@ -140,7 +177,9 @@ def evaluate_twin(
     if (rec / "dense.ply").exists():
         o = yaml.safe_load((rec / "report.yaml").read_text())["origin"]
         frame = LocalFrame(o["lat0"], o["lon0"], o["h0"])
-        out["dense"] = cloud_accuracy(read_cloud(rec / "dense.ply", frame, "local_enu")[0], txyz)
+        xyz = read_cloud(rec / "dense.ply", frame, "local_enu")[0]
+        out["dense"] = cloud_accuracy(xyz, txyz)
+        out["dense_height"] = height_accuracy(xyz, surface_height_at(site_dir, xyz[:, :2]))
     if map_dir is not None:
         for name in ("labelled", "map"):
             m = read_map(Path(map_dir) / name)

@@ -2,7 +2,8 @@
 
 - ``reconstruct_flight``: SfM + georeferencing + densification of a daytime mapping flight, scored
   against the twin's true surface and true camera poses when the flight comes from the twin
-  (``OUT/evaluation.yaml``: ``dense_*``, ``cameras_*``),
+  (``OUT/evaluation.yaml``: ``dense_*`` against the nearest true sample, ``dense_height_*``
+  against the true surface height under each point, ``cameras_*``),
   with a recording of the reconstruction and its cameras (``OUT/reconstruction.rrd``).
 - ``fuse_flight``: teacher inference on the mapping images, label fusion into the dense cloud,
   pruning to class edges, the map files; label agreement with the twin's truth
@@ -19,7 +20,7 @@ import yaml
 
 from ..flight import read_flight
 from . import densify, fuse, reconstruction
-from .evaluate import cameras_vs_truth, cloud_accuracy, label_agreement
+from .evaluate import cameras_vs_truth, cloud_accuracy, height_accuracy, label_agreement
 from .import_cloud import read_ply
 
 logger = logging.getLogger(__name__)
@@ -44,11 +45,13 @@ def reconstruct_flight(
         k: v for k, v in report.items() if isinstance(v, int | float) and not isinstance(v, bool)
     }
     if site is not None:
-        from ..twin import sample_surface_points
+        from ..twin import sample_surface_points, surface_height_at
 
         true_xyz, _ = sample_surface_points(site, spacing_m=0.25)
         xyz, _ = read_ply(Path(dense))
         scores = {f"dense_{k}": v for k, v in cloud_accuracy(xyz, true_xyz).items()}
+        heights = height_accuracy(xyz, surface_height_at(site, xyz[:, :2]))
+        scores.update({f"dense_height_{k}": v for k, v in heights.items()})
         scores.update({f"cameras_{k}": v for k, v in cameras_vs_truth(flight_dir, out).items()})
         result.update(scores)
         (out / "evaluation.yaml").write_text(yaml.safe_dump(scores, sort_keys=False))

@@ -1,6 +1,6 @@
 """The digital twin: procedurally generated sites with exact ground truth (see ``generate.py``)."""
 
-from .generate import default_conf, load_site, sample_surface_points
+from .generate import default_conf, load_site, sample_surface_points, surface_height_at
 from .generate import main as _main
 from .presets import SCALES, SITE_PRESETS
 
@@ -34,4 +34,5 @@ __all__ = [
     "generate_site",
     "load_site",
     "sample_surface_points",
+    "surface_height_at",
 ]

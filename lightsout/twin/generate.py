@@ -44,7 +44,7 @@ from . import flights as fl
 from .presets import SCALES, SITE_PRESETS
 from .render import RGB_DEFAULTS, THERMAL_DEFAULTS, render_rgb, render_thermal
 from .site import Site, generate_site
-from .world import World, sample_top_surface
+from .world import World, sample_top_surface, top_surface_height
 
 logger = logging.getLogger(__name__)
 
@@ -390,3 +390,10 @@ def sample_surface_points(
         xyz (N, 3) float64 in the site's ENU frame, cls (N,) uint8 class ids.
     """
     return sample_top_surface(World(load_site(site_dir), night=night), spacing_m)
+
+
+def surface_height_at(site_dir: str | Path, xy: np.ndarray, night: bool = False) -> np.ndarray:
+    """True height of a generated site's visible top surface under each point ``xy`` (N, 2), ENU
+    metres (NaN off the site), by day unless ``night``: the exact reference for a nadir-mapped
+    cloud's heights."""
+    return top_surface_height(World(load_site(site_dir), night=night), xy)

@@ -322,3 +322,18 @@ def sample_top_surface(
         out_xyz.append(hit["point"][ok])
         out_cls.append(hit["cls"][ok])
     return np.concatenate(out_xyz), np.concatenate(out_cls)
+
+
+def top_surface_height(world: World, xy: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+    """The height of the visible top surface under each point ``xy`` (N, 2) by a nadir ray cast
+    there: what ``sample_top_surface`` samples on a grid, at exactly these points. NaN where
+    the ray hits nothing (off the site)."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    z = np.full(len(xy), np.nan)
+    for s in range(0, len(xy), chunk):
+        part = xy[s : s + chunk]
+        origins = np.column_stack([part, np.full(len(part), 1000.0)])
+        hit = world.cast(origins, np.tile([0.0, 0.0, -1.0], (len(part), 1)))
+        ok = np.isfinite(hit["t"])
+        z[s : s + chunk][ok] = hit["point"][ok, 2]
+    return z

@@ -12,7 +12,12 @@ import yaml
 
 from lightsout.mapping.colmap_io import model_points, read_views
 from lightsout.mapping.densify import main as densify_main
-from lightsout.mapping.evaluate import cameras_vs_truth, cloud_accuracy, label_agreement
+from lightsout.mapping.evaluate import (
+    cameras_vs_truth,
+    cloud_accuracy,
+    height_accuracy,
+    label_agreement,
+)
 from lightsout.mapping.fuse import main as fuse_main
 from lightsout.mapping.fuse import views_from_flight
 from lightsout.mapping.import_cloud import read_cloud
@@ -111,6 +116,8 @@ def test_twin_fused_labels_agree_with_truth(tiny_map, tmp_path):
     txyz, tcls = twin.sample_surface_points(site, spacing_m=0.5)
     acc = cloud_accuracy(xyz, txyz)
     assert acc["median_m"] < 0.5, acc
+    heights = height_accuracy(xyz, twin.surface_height_at(site, xyz[:, :2]))
+    assert heights["median_m"] < 0.3 and abs(heights["bias_m"]) < 0.1, heights
     # completeness over the part of the site the used images cover (the dense cloud's XY box)
     lo, hi = xyz[:, :2].min(0), xyz[:, :2].max(0)
     inside = np.all((txyz[:, :2] >= lo) & (txyz[:, :2] <= hi), axis=1)
@@ -124,3 +131,39 @@ def test_twin_fused_labels_agree_with_truth(tiny_map, tmp_path):
     assert agree["agreement"] > 0.85, agree
     assert 0 < len(edge) < 0.6 * len(full)
     assert np.isin(np.unique(edge.cls), np.arange(8)).all()
+
+
+def test_height_error_is_exact_where_the_sample_distance_is_not(tiny_site):
+    """A cloud with the true heights on a grid half a sample off the true samples: its height
+    error is zero, while its distance to the nearest true sample is about half the diagonal
+    spacing (the floor and phase dependence ``height_accuracy`` removes); a constant 0.3 m
+    offset reads as 0.3 m of error and bias."""
+    txyz, _ = twin.sample_surface_points(tiny_site, spacing_m=0.25)
+    # a 0.5 m grid 0.125 m off the samples' grid in x and y
+    phase = txyz[0, :2] % 0.25 + 0.125
+    X, Y = np.meshgrid(
+        np.arange(-100.0, 100.0, 0.5) + phase[0], np.arange(-100.0, 100.0, 0.5) + phase[1]
+    )
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    z = twin.surface_height_at(tiny_site, xy)
+    assert not np.isnan(z).any()
+    cloud = np.column_stack([xy, z])
+    exact = height_accuracy(cloud, z)
+    assert exact["median_m"] == 0.0 and exact["p90_m"] == 0.0 and exact["bias_m"] == 0.0
+    assert exact["share_within_20cm"] == 1.0
+    # on flat ground the nearest sample is sqrt(2) * 0.125 m away
+    assert cloud_accuracy(cloud, txyz)["median_m"] == pytest.approx(0.125 * np.sqrt(2), abs=0.01)
+    raised = height_accuracy(cloud + [0.0, 0.0, 0.3], z)
+    assert raised["median_m"] == pytest.approx(0.3) and raised["bias_m"] == pytest.approx(0.3)
+    assert raised["share_within_20cm"] == 0.0
+
+
+def test_height_accuracy_bad_input():
+    xyz = np.zeros((3, 3))
+    with pytest.raises(ValueError, match="3 points but 2"):
+        height_accuracy(xyz, np.zeros(2))
+    with pytest.raises(ValueError, match="no point"):
+        height_accuracy(xyz, np.full(3, np.nan))
+    # points off the surface are left out, and counted
+    out = height_accuracy(xyz, np.array([0.5, np.nan, -0.5]))
+    assert out["num_points"] == 2 and out["median_m"] == 0.5 and out["bias_m"] == 0.0

@@ -13,7 +13,7 @@ from lightsout.config import ConfigError
 from lightsout.flight import read_depth_png, read_flight
 from lightsout.recording import read_entities
 from lightsout.taxonomy import BUILDING, IGNORE, IMPERVIOUS, LOW_VEGETATION, NUM_CLASSES
-from lightsout.twin import generate_site, load_site, sample_surface_points
+from lightsout.twin import generate_site, load_site, sample_surface_points, surface_height_at
 from lightsout.twin.flights import FlightPlanError, night_plan
 from lightsout.twin.materials import MATERIAL_ID
 from lightsout.twin.render import THERMAL_DEFAULTS, surface_temperature
@@ -147,6 +147,26 @@ class TestGeometry:
         assert checked > 1000
         assert agree / checked > 0.97  # boundary pixels may differ
         assert depth_ok / checked > 0.5
+
+    def test_surface_height_is_the_terrain_or_an_object_above_it(self, tiny_site):
+        """``surface_height_at`` against the terrain's own height field (bilinear on its grid,
+        ``Site.ground_height``): where the nadir ray meets terrain, the two agree to the
+        triangulation's error; where it meets an object, the surface is above the ground."""
+        site = load_site(tiny_site)
+        half = site.extent_m / 2
+        xy = np.random.default_rng(0).uniform(-half, half, (20000, 2))
+        z = surface_height_at(tiny_site, xy)
+        assert not np.isnan(z).any()
+        hit = World(site, night=False).cast(
+            np.column_stack([xy, np.full(len(xy), 1000.0)]), np.tile([0.0, 0.0, -1.0], (len(xy), 1))
+        )
+        terrain = hit["key"] >= 1_000_000  # terrain patches (World.cast)
+        above = z - site.ground_height(xy[:, 0], xy[:, 1])
+        assert 0.5 < terrain.mean() < 0.99
+        assert np.percentile(np.abs(above[terrain]), 99) < 0.02
+        assert np.percentile(above[~terrain], 5) > 1.0
+        off = surface_height_at(tiny_site, np.array([[half + 5.0, 0.0], [0.0, -half - 5.0]]))
+        assert np.isnan(off).all()
 
     def test_rgb_and_thermal_pair_agree_under_mounting(self, tiny_site):
         f = read_flight(tiny_site / "flights" / "day_pairs")
