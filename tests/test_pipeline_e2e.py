@@ -111,6 +111,9 @@ def test_outputs_exist_and_are_sane(pipeline):
         assert row["prune_kept_fraction"] == fusion["prune"]["kept_fraction"]
         if site != REAL:
             assert 0 < row["dense_median_m"] < 1.0, row
+            # heights against the true surface under each point, not biased by metres
+            assert 0 < row["dense_height_median_m"] < 1.0, row
+            assert abs(row["dense_height_bias_m"]) < 0.5, row
             # mapped with the RTK priors: the cameras sit within centimetres of the true poses
             assert row["cameras_num_cameras"] == row["num_registered_images"]
             assert row["cameras_horizontal_rmse_m"] < 0.1, row

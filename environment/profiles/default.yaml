@@ -30,10 +30,13 @@ student:
   preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
   conf: {epochs: 12, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
-  # sift_first_octave: 0 would make the SfM 1.7-2.0 times faster on the default sites (2.1
-  # minutes in all) with the cameras' errors within 1.5 mm, but on its one pipeline run vic's
-  # closed loop failed (10.13 m; docs/mapping.md, "Session 26"): kept at COLMAP's -1
-  conf: {}
+  # sift_first_octave: 0 (session 27; COLMAP's and the library's default is -1): the SfM 1.7-2.0
+  # times faster on the default sites (2.1 minutes in all), the cameras within 1.5 mm of -1's and
+  # the dense heights as good (median error against the true surface 0.09-0.12 m either way).
+  # Session 26 kept -1 for two reasons that session 27 found were not the octave's: a dense-error
+  # metric that followed the cloud grid's phase, and a filter whose re-acquisition test the
+  # dead-reckoning inflation had loosened (vic's 10.13 m closed loop; docs/mapping.md, "Session 27")
+  conf: {sift_first_octave: 0}
   # cell_m 0.5 (session 25; the library's): the map's 10% kept-fraction target is met on every site
   # (2.5-7.3% kept, against 5.2-14.6% at 1 m), 2.5 minutes more in all with session 25's faster
   # sweep; on two runs city's closed loop had an excursion that 1 m cells did not (docs/mapping.md,

@@ -31,9 +31,9 @@ student:
   preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
   conf: {epochs: 6, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
-  # sift_first_octave: 0 would make the SfM 1.7-2.0 times faster on the default sites (2.1
-  # minutes in all) with the cameras' errors within 1.5 mm, but on its one pipeline run vic's
-  # closed loop failed (10.13 m; docs/mapping.md, "Session 26"): kept at COLMAP's -1
+  # sift_first_octave: 0 makes the default's SfM 1.7-2.0 times faster with as good cameras and
+  # dense heights (the default profile since session 27; docs/mapping.md, "Session 27"); not
+  # measured on this profile, which keeps COLMAP's -1
   conf: {}
   dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
