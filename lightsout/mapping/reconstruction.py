@@ -22,8 +22,9 @@ Configuration (``default_conf``; presets in ``confs``):
     sift_first_octave: SIFT's first octave: -1 (COLMAP's default) doubles the image first and also
         finds the features finer than octave 0's base blur; 0 starts at the image's own size:
         on the default twin sites extraction 2.4-2.7 and the whole SfM 1.7-2.0 times faster,
-        the cameras' errors within 1.5 mm of -1's, but the dense clouds worse on three of four
-        sites and one closed loop failed on its one pipeline run (docs/mapping.md, "Session 26").
+        the cameras' errors within 1.5 mm of -1's and the dense clouds' heights as good (the
+        default profile's choice since session 27; docs/mapping.md, "Session 26" and
+        "Session 27"). The library keeps COLMAP's -1.
     matching: ``auto`` (exhaustive up to ``exhaustive_max`` images, else spatial), ``exhaustive``,
         ``spatial`` (``spatial_neighbours`` GPS-nearest images per image) or ``sequential``
         (``sequential_overlap``).
