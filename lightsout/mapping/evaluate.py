@@ -1,7 +1,9 @@
-"""Map quality against ground truth: cloud accuracy/completeness and label agreement.
+"""Map quality against ground truth: cloud accuracy/completeness, heights and label agreement.
 
 Used on the digital twin, whose ``lightsout.twin.sample_surface_points`` gives true labelled
-surface points. Distances are nearest-neighbour distances (scipy's cKDTree).
+surface points and ``lightsout.twin.surface_height_at`` the true surface's height anywhere.
+``cloud_accuracy`` and ``label_agreement`` use nearest-neighbour distances to the samples
+(scipy's cKDTree); ``height_accuracy`` compares each point's height with the surface under it.
 """
 
 from __future__ import annotations
