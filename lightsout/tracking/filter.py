@@ -509,8 +509,8 @@ class FixFusionFilter:
 
     def _propagate(
         self, x: np.ndarray, P: np.ndarray, d: np.ndarray, dt_s: float
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One prediction step of state ``x`` and covariance ``P``; returns them and ``F``."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One prediction step of state ``x`` and covariance ``P``; returns them, ``F`` and ``Q``."""
         c = self.conf
         x = x.copy()
         dist = float(np.linalg.norm(d))
@@ -534,7 +534,7 @@ class FixFusionFilter:
             Q[3, 3] = (c["scale_rw_per_m"] ** 2) * dist
         elif c["vio_drift_states"]:
             Q[2:, 2:] = np.eye(2) * c["drift_rate_rw_per_m"] ** 2 * dist
-        return x, F @ P @ F.T + Q, F
+        return x, F @ P @ F.T + Q, F, Q
 
     # ---------------------------------------------------------------- predict
     def predict(self, increment_xy: np.ndarray, dt_s: float = 0.0) -> tuple[np.ndarray, float]:
@@ -555,14 +555,13 @@ class FixFusionFilter:
         if not dt_s >= 0.0:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
         c = self.conf
-        x_before = self.x
-        self.x, self.P, F = self._propagate(x_before, self.P, d, dt_s)
-        P_odo = self._propagate(x_before, self._P_odo, d, dt_s)[1]
+        self.x, self.P, F, Q = self._propagate(self.x, self.P, d, dt_s)
+        P_odo = F @ self._P_odo @ F.T + Q  # the same step, never inflated
         self._P_odo = 0.5 * (P_odo + P_odo.T)
         # an alternative older than the window is dropped (the oldest go first)
         self._alts = [a for a in self._alts if len(a.steps) <= c["revert_window"]]
         for alt in self._alts:
-            alt.x, alt.P, Fa = self._propagate(alt.x, alt.P, d, dt_s)
+            alt.x, alt.P, Fa, _ = self._propagate(alt.x, alt.P, d, dt_s)
             alt.steps.append(FilterStep(Fa, alt.x, alt.P, alt.x.copy(), alt.P.copy()))
         if (
             self.status == "dead_reckoning"
