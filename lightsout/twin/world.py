@@ -301,6 +301,23 @@ class World:
         return _hash(key, key * 31 + salt, self.site.seed + 17)
 
 
+def _nadir_cast(
+    world: World, xy: np.ndarray, chunk: int = 1 << 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nadir rays from 1 km above each point ``xy`` (N, 2): the hit heights (NaN on a miss) and
+    classes (IGNORE on a miss)."""
+    z = np.full(len(xy), np.nan)
+    cls = np.empty(len(xy), np.uint8)
+    for s in range(0, len(xy), chunk):
+        part = xy[s : s + chunk]
+        origins = np.column_stack([part, np.full(len(part), 1000.0)])
+        hit = world.cast(origins, np.tile([0.0, 0.0, -1.0], (len(part), 1)))
+        ok = np.isfinite(hit["t"])
+        z[s : s + chunk][ok] = hit["point"][ok, 2]
+        cls[s : s + chunk] = hit["cls"]
+    return z, cls
+
+
 def sample_top_surface(
     world: World, spacing_m: float, margin_m: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -312,28 +329,14 @@ def sample_top_surface(
     half = world.site.extent_m / 2 - margin_m
     g = np.arange(-half + spacing_m / 2, half, spacing_m)
     X, Y = np.meshgrid(g, g)
-    n = X.size
-    origins = np.stack([X.ravel(), Y.ravel(), np.full(n, 1000.0)], -1)
-    dirs = np.tile([0.0, 0.0, -1.0], (n, 1))
-    out_xyz, out_cls = [], []
-    for s in range(0, n, 1 << 20):
-        hit = world.cast(origins[s : s + (1 << 20)], dirs[s : s + (1 << 20)])
-        ok = np.isfinite(hit["t"])
-        out_xyz.append(hit["point"][ok])
-        out_cls.append(hit["cls"][ok])
-    return np.concatenate(out_xyz), np.concatenate(out_cls)
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    z, cls = _nadir_cast(world, xy)
+    ok = np.isfinite(z)
+    return np.column_stack([xy[ok], z[ok]]), cls[ok]
 
 
-def top_surface_height(world: World, xy: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+def top_surface_height(world: World, xy: np.ndarray) -> np.ndarray:
     """The height of the visible top surface under each point ``xy`` (N, 2) by a nadir ray cast
     there: what ``sample_top_surface`` samples on a grid, at exactly these points. NaN where
     the ray hits nothing (off the site)."""
-    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    z = np.full(len(xy), np.nan)
-    for s in range(0, len(xy), chunk):
-        part = xy[s : s + chunk]
-        origins = np.column_stack([part, np.full(len(part), 1000.0)])
-        hit = world.cast(origins, np.tile([0.0, 0.0, -1.0], (len(part), 1)))
-        ok = np.isfinite(hit["t"])
-        z[s : s + chunk][ok] = hit["point"][ok, 2]
-    return z
+    return _nadir_cast(world, np.asarray(xy, dtype=np.float64).reshape(-1, 2))[0]
