@@ -65,6 +65,9 @@ VARIANTS["drift 0.04 revert 3 nis 9.21"] = {
 for _w in (3, 5):
     for _n in (1, 2, 3):
         VARIANTS[f"revert {_w} depth {_n}"] = {"revert_window": _w, "revert_depth": _n}
+#: how many mutually consistent gated fixes re-initialise the track (session 28)
+for _n in (3, 4, 5):
+    VARIANTS[f"reacquire {_n}"] = {"reacquire_n": _n}
 
 
 def simulate(
