@@ -31,10 +31,11 @@ student:
   preset: cpu  # one-channel input learns far slower than RGB here (docs/segmentation.md)
   conf: {epochs: 6, samples_per_epoch: 600, model: {input_size: 128}}
 reconstruct:
-  # sift_first_octave: 0 makes the default's SfM 1.7-2.0 times faster with as good cameras and
-  # dense heights (the default profile since session 27; docs/mapping.md, "Session 27"); not
-  # measured on this profile, which keeps COLMAP's -1
-  conf: {}
+  # sift_first_octave: 0 (as the default since session 27; COLMAP's and the library's default is
+  # -1): measured on this profile in session 28 (fresh clone of a7fe746, README "quick"): the
+  # same cameras (within 1.3 cm RMSE of the truth) and dense heights (median error 0.100 / 0.130 m
+  # against 0.100 / 0.131 at -1), closed loops 1.43 / 1.00 m (pier / city) against 1.50 / 0.98
+  conf: {sift_first_octave: 0}
   dense_conf: {cell_m: 1.0, fill_m: 5.0}  # fill_m: untextured ground gets the nearest measured height (docs/mapping.md)
 fuse:
   # the class-height rule (terrain.enabled, on in the other profiles) is off here: with this
