@@ -119,8 +119,11 @@ for its status or missing are no such evidence, and the covariance then grows wi
 model alone: inflating it there let the first wrong ``ok`` fix after a run of ambiguous frames
 pass the gate and confirmation at once, measured on the twin's west flight), so the gate opens
 by itself within a bounded number of frames; in addition, when the last ``reacquire_n`` rejected
-fixes agree with each other (their implied corrections lie within the chi-square gate of their
-mean) the filter re-initialises on the latest of them: this is how it recovers after having locked
+fixes agree with each other (the chi-square statistic of their implied corrections about their
+weighted mean, ``window_spread``, within its ``gate_prob`` quantile with ``2 (reacquire_n - 1)``
+degrees of freedom; until session 28 each correction was tested alone against the 2-dof gate
+about the plain mean, which let three fixes that wandered by 8 m re-initialise vic's track,
+docs/tracking.md "Session 28") the filter re-initialises on the latest of them: this is how it recovers after having locked
 onto a wrong position. The spread this test allows is each fix's covariance plus the drift the
 odometry model accumulates over the window, *without* the dead-reckoning inflation: the
 inflation widens the gate because the absolute position may be worse than the model says, but
@@ -176,6 +179,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..config import merge_conf
 
@@ -275,6 +279,25 @@ def chi2_2dof_quantile(prob: float) -> float:
     if not 0.0 < prob < 1.0:
         raise ValueError(f"gate probability must be in (0, 1), got {prob}")
     return -2.0 * math.log1p(-prob)
+
+
+def window_spread(zs: Sequence[np.ndarray], covs: Sequence[np.ndarray]) -> float:
+    """How far 2-vectors ``zs`` with covariances ``covs`` are from being one position.
+
+    The chi-square statistic of homogeneity: ``sum_i (z_i - m)^T S_i^-1 (z_i - m)`` about the
+    inverse-covariance weighted mean ``m``; for n independent Gaussian measurements of one
+    position it is chi-square with ``2 (n - 1)`` degrees of freedom.
+
+    Args:
+        zs: n >= 2 vectors (2,).
+        covs: their (2, 2) covariances, positive definite.
+
+    Returns:
+        The statistic (0 when every ``z_i`` is the same).
+    """
+    infos = [np.linalg.inv(S) for S in covs]
+    m = np.linalg.solve(sum(infos), sum(W @ z for W, z in zip(infos, zs, strict=True)))
+    return float(sum((z - m) @ W @ (z - m) for W, z in zip(infos, zs, strict=True)))
 
 
 @dataclass(frozen=True)
@@ -401,6 +424,8 @@ class FixFusionFilter:
                 f"tracking.filter: revert_depth must be an integer >= 1, got {c['revert_depth']}"
             )
         self.gate = chi2_2dof_quantile(c["gate_prob"])
+        # the re-acquisition test's bound: chi-square with 2 (n - 1) dof at the gate's probability
+        self._reacquire_gate = float(chi2.ppf(c["gate_prob"], 2 * max(c["reacquire_n"] - 1, 1)))
         self.n_state = 4 if c["vio_bias_states"] or c["vio_drift_states"] else 2
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None
@@ -666,15 +691,13 @@ class FixFusionFilter:
         # corrections implied by the recent rejected fixes, each relative to the prediction at its
         # own frame, so the odometry motion in between cancels
         window = self._rejected[-n:]
-        zs = np.stack([z for z, _, _ in window])
-        mean = zs.mean(axis=0)
         # spread allowed: each fix's covariance plus the odometry drift accumulated over the
         # window, by the odometry model alone (the inflation widens the gate, not this test)
         P_drift = self._P_odo[:2, :2] - window[0][2]
-        for z, R, _ in window:
-            S = R + P_drift
-            if float((z - mean) @ np.linalg.solve(S, z - mean)) > self.gate:
-                return False
+        if window_spread([z for z, _, _ in window], [R + P_drift for _, R, _ in window]) > (
+            self._reacquire_gate
+        ):
+            return False
         z_last, R_last, _ = self._rejected[-1]
         self.x[:2] = self.x[:2] + z_last  # stored as corrections: re-centre on the latest fix
         self.P[:2, :2] = R_last.copy()

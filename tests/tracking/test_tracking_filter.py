@@ -7,7 +7,13 @@ import pytest
 from scipy.stats import chi2
 
 from lightsout.config import ConfigError
-from lightsout.tracking.filter import Fix, FixFusionFilter, chi2_2dof_quantile, kept_fixes
+from lightsout.tracking.filter import (
+    Fix,
+    FixFusionFilter,
+    chi2_2dof_quantile,
+    kept_fixes,
+    window_spread,
+)
 from lightsout.tracking.smooth import rts_smooth
 
 
@@ -24,6 +30,31 @@ class TestChi2:
     def test_bad_prob(self, p):
         with pytest.raises(ValueError, match="gate probability"):
             chi2_2dof_quantile(p)
+
+
+class TestWindowSpread:
+    def test_equal_covariances_give_the_sum_of_squares_about_the_mean(self):
+        """With one covariance s^2 I for all, the statistic is sum |z_i - mean|^2 / s^2."""
+        zs = [np.array([0.0, 0.0]), np.array([3.0, 0.0]), np.array([0.0, 6.0])]
+        # mean (1, 2); squared distances 5, 8, 17
+        assert window_spread(zs, [np.eye(2) * 4.0] * 3) == pytest.approx(30.0 / 4.0)
+        assert window_spread([zs[0], zs[0]], [np.eye(2), np.eye(2) * 9.0]) == 0.0
+
+    def test_is_chi_square_with_2_n_minus_2_dof(self):
+        """Three Gaussian measurements of one point, each with its own random covariance: the
+        statistic's mean is 4 and it exceeds chi-square(4)'s 0.99 quantile 1% of the time."""
+        rng = np.random.default_rng(11)
+        stats = []
+        for _ in range(6000):
+            covs = []
+            for _ in range(3):
+                A = rng.normal(size=(2, 2))
+                covs.append(A @ A.T + 0.1 * np.eye(2))
+            zs = [rng.multivariate_normal([5.0, -2.0], S) for S in covs]
+            stats.append(window_spread(zs, covs))
+        stats = np.array(stats)
+        assert stats.mean() == pytest.approx(4.0, abs=0.15)
+        assert 0.006 < np.mean(stats > chi2.ppf(0.99, 4)) < 0.014
 
 
 class TestFilterCorrectness:
@@ -224,6 +255,22 @@ class TestGatingAndStatus:
             assert "reacquired" not in self._locked_run(wander, a)
         # what the inflated covariance would have allowed after 20 frames at 1.5 per frame
         assert (0.5**2 + 20 * (0.03 * 10.0) ** 2) * 1.5**17 > 30 * (R + drift)
+
+    def test_reacquisition_tests_the_window_jointly(self):
+        """Gated fixes on the corners of a triangle 2.2 m about its centre: each correction alone
+        is within the 2-dof gate of the window's mean (NIS 11.3 < 13.8, hand-computed below:
+        covariance R + two steps of drift), so testing them one by one (before session 28)
+        re-initialised the track on them; together they are 33.8 against the 18.5 of chi-square
+        with 4 dof at the gate's 0.999, and the track is not re-initialised."""
+        r = 2.2
+        tri = [r * np.array([math.cos(a), math.sin(a)]) for a in 2 * math.pi * np.arange(3) / 3]
+        offsets = [tri[k % 3] for k in range(15)]
+        S = 0.25 + 2 * (0.03 * 10.0) ** 2
+        assert r**2 / S < chi2_2dof_quantile(0.999)
+        assert 3 * r**2 / S > chi2.ppf(0.999, 4)
+        assert "reacquired" not in self._locked_run(offsets, 1.0)
+        # the same corners at a fifth of the size re-initialise on the third gated fix
+        assert self._locked_run([o / 5 for o in offsets], 1.0).index("reacquired") == 2
 
     @pytest.mark.parametrize("dx, confirmed", [(0.5, True), (5.0, False)])
     def test_confirmation_is_not_loosened_by_the_inflation(self, dx, confirmed):
