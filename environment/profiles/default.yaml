@@ -80,8 +80,7 @@ track:
     # the pipeline ran with them (tools/wrong_fix_study.py; docs/tracking.md, "Session 24")
     # reacquire_n: three mutually consistent gated fixes re-initialise the track (library default
     # 6); on session 6's pier the track sat 12-14 m off for the three frames more that six took
-    # (a wider model_sigma_m wants a larger reacquire_n: at 0.86 vic's closed loop re-acquired
-    # onto three wrong fixes, which 4 did not; docs/tracking.md, "Session 28")
+    # (session 28: the window is tested as one, chi-square with 2 (n - 1) dof; docs/tracking.md)
     # revert_depth: 2 (session 26; library default 1): a revert may undo the latest two accepted
     # fixes, once two gated fixes fit the track without them (two wrong fixes in a row on session
     # 25's city; on simulated closed loops equal to depth 1 with single wrong fixes and
