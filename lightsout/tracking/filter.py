@@ -124,8 +124,9 @@ weighted mean, ``window_spread``, within its ``gate_prob`` quantile with ``2 (re
 degrees of freedom; until session 28 each correction was tested alone against the 2-dof gate
 about the plain mean, which let three fixes that wandered by 8 m re-initialise vic's track,
 docs/tracking.md "Session 28") the filter re-initialises on the latest of them: this is how it
-recovers after having locked onto a wrong position. The spread this test allows is each fix's covariance plus the drift the
-odometry model accumulates over the window, *without* the dead-reckoning inflation: the
+recovers after having locked onto a wrong position. The spread this test allows is each fix's
+covariance plus the drift the odometry model accumulates over the window, *without* the
+dead-reckoning inflation: the
 inflation widens the gate because the absolute position may be worse than the model says, but
 how far two fixes a few frames apart may disagree is the odometry's relative error over those
 frames. Until session 27 the test used the inflated covariance, which after a few frames of
