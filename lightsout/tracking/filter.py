@@ -126,10 +126,9 @@ about the plain mean, which let three fixes that wandered by 8 m re-initialise v
 docs/tracking.md "Session 28") the filter re-initialises on the latest of them: this is how it
 recovers after having locked onto a wrong position. The spread this test allows is each fix's
 covariance plus the drift the odometry model accumulates over the window, *without* the
-dead-reckoning inflation: the
-inflation widens the gate because the absolute position may be worse than the model says, but
-how far two fixes a few frames apart may disagree is the odometry's relative error over those
-frames. Until session 27 the test used the inflated covariance, which after a few frames of
+dead-reckoning inflation: the inflation widens the gate because the absolute position may be
+worse than the model says, but how far two fixes a few frames apart may disagree is the
+odometry's relative error over those frames. Until session 27 the test used the inflated covariance, which after a few frames of
 inflation let fixes that wandered by 10 m pass as one position (vic's closed loop on the octave-0
 map, docs/tracking.md "Session 27"). The price: a run of ``dead_reckoning_after + reacquire_n``
 consistently wrong fixes (one compact ambiguous region) can pull the track onto them.
