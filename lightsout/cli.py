@@ -20,6 +20,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "run one pipeline stage's notebook with papermill (used by dvc.yaml)",
     ),
     "twin": ("lightsout.twin.cli", "generate a digital-twin site with day and night flights"),
+    "twin-night": (
+        "lightsout.twin.cli_night",
+        "fly another night flight (new route, onboard errors and noise) over a twin site",
+    ),
     "twin-export": (
         "lightsout.ingest.dji_export",
         "write a twin site's flights as DJI photo folders (to rehearse the real-data path)",

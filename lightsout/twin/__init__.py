@@ -1,6 +1,12 @@
 """The digital twin: procedurally generated sites with exact ground truth (see ``generate.py``)."""
 
-from .generate import default_conf, load_site, sample_surface_points, surface_height_at
+from .generate import (
+    default_conf,
+    fly_night,
+    load_site,
+    sample_surface_points,
+    surface_height_at,
+)
 from .generate import main as _main
 from .presets import SCALES, SITE_PRESETS
 
@@ -31,6 +37,7 @@ __all__ = [
     "SCALES",
     "SITE_PRESETS",
     "default_conf",
+    "fly_night",
     "generate_site",
     "load_site",
     "sample_surface_points",

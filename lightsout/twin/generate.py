@@ -247,8 +247,15 @@ def _fly(
     c: dict,
     rng: np.random.Generator,
     threads: int = 1,
+    frame_seed: int | None = None,
+    meta: dict | None = None,
 ) -> None:
+    """Write one flight to ``root``. Each frame's temporal noise is seeded by ``frame_seed``
+    (default: the site's seed) and the frame's index; the thermal camera's fixed-pattern noise by
+    the site's seed alone, so every flight of a site has the same camera. ``meta`` is added to
+    the flight's metadata."""
     n = len(plan["xy"])
+    frame_seed = c["seed"] if frame_seed is None else int(frame_seed)
     xy = plan["xy"]
     z = z_takeoff + plan["agl"]
     dist = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
@@ -289,7 +296,7 @@ def _fly(
         ext = "png"
         frames[f"image_{cid}"] = [f"images/{cid}/{i}.{ext}" for i in ids]
     flight = Flight(root, name, kind, frame, {k: cams[k] for k in cam_ids}, {k: mountings[k] for k in cam_ids}, frames[FRAME_COLUMNS + [f"image_{k}" for k in cam_ids]], true_tab[FRAME_COLUMNS],
-                    {"source": "twin", "time_of_day_h": t_h, "vio_drift_fraction": drift, "agl_m": [float(plan["agl"].min()), float(plan["agl"].max())]})  # fmt: skip
+                    {"source": "twin", "time_of_day_h": t_h, "vio_drift_fraction": drift, "agl_m": [float(plan["agl"].min()), float(plan["agl"].max())], **(meta or {})})  # fmt: skip
     write_flight(flight)
     fpn_seed = c["seed"] + 77
 
@@ -299,7 +306,7 @@ def _fly(
             R = R_gimbal[i] @ m.R_gimbal_from_cam
             C = np.array([xy[i, 0], xy[i, 1], z[i]]) + R_gimbal[i] @ m.t_gimbal_from_cam
             t_frame = t_h + times[i] / 3600.0
-            seed = int(c["seed"] * 100003 + i * 7 + (cid == "thermal"))
+            seed = int(frame_seed * 100003 + i * 7 + (cid == "thermal"))
             if cams[cid].modality == "rgb":
                 f = render_rgb(world, cams[cid], R, C, t_frame, seed, c["rgb"])
                 img = f.image[..., ::-1]
@@ -324,6 +331,88 @@ def _fly(
         for _ in pool.map(render_frame, range(1, n)):
             bar.update()
     bar.close()
+
+
+def fly_night(
+    site_dir: str | Path,
+    out_dir: str | Path,
+    seed: int,
+    overwrite: bool = False,
+    threads: int | None = None,
+) -> Path:
+    """Fly another night flight over a generated site and write it to ``out_dir`` (a flight
+    folder, ``lightsout.flight``'s layout, like the site's own ``flights/night``).
+
+    The world, the night's time, altitude and route length, the thermal camera (its fixed-pattern
+    noise included) and the onboard error model are the site's (``site.yaml``); the route, the
+    onboard errors (attitude, height, the VIO-like prior and its drift fraction) and each frame's
+    temporal noise are drawn from ``seed``, on streams that no site's own flights use. Use it to
+    measure a localiser on many flights of one map. Same site and seed, same files.
+    """
+    site_dir, out = Path(site_dir), Path(out_dir)
+    meta_path = site_dir / "site.yaml"
+    if not meta_path.exists():
+        raise FileNotFoundError(
+            f"{site_dir} is not a twin site: {meta_path} is missing (run `lightsout twin`)"
+        )
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise FileExistsError(
+            f"{out} exists and is not empty; pass overwrite=True (CLI: --overwrite) to replace it"
+        )
+    if int(seed) < 0:
+        raise ValueError(f"night flight seed must be >= 0, got {seed}")
+    site = load_site(site_dir)  # a real site's folder has no world/: refused here, by name
+    site_meta = yaml.safe_load(meta_path.read_text())
+    c = resolve_conf(site_meta["conf"])
+    if (site.preset, site.seed) != (c["preset"], c["seed"]):
+        raise ValueError(
+            f"{site_dir}: world/ holds {site.preset} seed {site.seed} but site.yaml says "
+            f"{c['preset']} seed {c['seed']}"
+        )
+    cams = cameras_for(c["_scale"])
+    sc = c["_scale"]
+    agl = c["night_agl_m"] or c["_preset"]["night_agl_m"]
+    # A three-word seed: the site's own streams are seeded by two words, so no seed here
+    # repeats the site's own night flight.
+    rng = np.random.default_rng([int(seed) + 1000, zlib.crc32(c["preset"].encode()), c["seed"]])
+    half = site.extent_m / 2
+    plan = fl.night_plan(
+        half, cams["thermal"], agl, sc["night_length_m"], sc["night_spacing_m"], rng
+    )
+    fl.check_inside(
+        plan["xy"], half, fl.footprint_half_diagonal(cams["thermal"], 1.0) * plan["agl"] * 0.999,
+        "night",
+    )  # fmt: skip
+    frame_seed = int(np.random.SeedSequence([c["seed"], int(seed), 7]).generate_state(1)[0])
+    tmp = out.with_name(out.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    t0 = time.perf_counter()
+    _fly(
+        tmp,
+        "night",
+        "night",
+        ["thermal"],
+        cams,
+        World(site, night=True),
+        c["times_h"]["night"],
+        plan,
+        float(site_meta["take_off_z_m"]),
+        LocalFrame(**site_meta["origin"]),
+        c,
+        rng,
+        render_threads(threads),
+        frame_seed=frame_seed,
+        meta={"site_preset": c["preset"], "site_seed": c["seed"], "night_seed": int(seed)},
+    )
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    logger.info(
+        "twin: night flight %d over %s to %s in %.1f s", seed, site_dir, out,
+        time.perf_counter() - t0,
+    )  # fmt: skip
+    return out
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:

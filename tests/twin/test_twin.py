@@ -13,7 +13,13 @@ from lightsout.config import ConfigError
 from lightsout.flight import read_depth_png, read_flight
 from lightsout.recording import read_entities
 from lightsout.taxonomy import BUILDING, IGNORE, IMPERVIOUS, LOW_VEGETATION, NUM_CLASSES
-from lightsout.twin import generate_site, load_site, sample_surface_points, surface_height_at
+from lightsout.twin import (
+    fly_night,
+    generate_site,
+    load_site,
+    sample_surface_points,
+    surface_height_at,
+)
 from lightsout.twin.flights import FlightPlanError, night_plan
 from lightsout.twin.materials import MATERIAL_ID
 from lightsout.twin.render import THERMAL_DEFAULTS, surface_temperature
@@ -38,6 +44,35 @@ def _digest(root: Path) -> str:
             h.update(str(p.relative_to(root)).encode())
             h.update(p.read_bytes())
     return h.hexdigest()
+
+
+def _projected_surface_agreement(site: Path, flight: str | Path) -> tuple[int, int, int]:
+    """Project the site's true night surface points through a flight's true thermal poses:
+    (points seen, of those landing on their own class in the label image, with the rendered
+    depth). ``flight`` is a flight folder, or a name under ``site/flights``."""
+    flight = read_flight(site / "flights" / flight if isinstance(flight, str) else flight)
+    xyz, cls = sample_surface_points(site, spacing_m=1.0, night=True)
+    R, C = flight.camera_pose("thermal", flight.truth)
+    cam = flight.cameras["thermal"]
+    checked = agree = depth_ok = 0
+    for i in range(len(flight.truth)):
+        fid = flight.truth.frame_id.iloc[i]
+        labels = cv2.imread(str(flight.truth_path("labels", "thermal", fid)), cv2.IMREAD_UNCHANGED)
+        depth = read_depth_png(flight.truth_path("depth", "thermal", fid))
+        X = (xyz - C[i]) @ R[i]  # world -> camera: x_cam = R^T (x - C)
+        uv, valid = cam.project(X)
+        px = np.round(uv[valid]).astype(int)
+        px = px[
+            (px[:, 0] >= 0) & (px[:, 0] < cam.width) & (px[:, 1] >= 0) & (px[:, 1] < cam.height)
+        ]
+        sel = np.flatnonzero(valid)[: len(px)]
+        d = depth[px[:, 1], px[:, 0]]
+        # the pixel sees this point, not an occluder
+        seen = np.abs(d - X[sel, 2]) < 0.05 * X[sel, 2] / 100 + 0.1
+        checked += int(seen.sum())
+        agree += int((labels[px[seen, 1], px[seen, 0]] == cls[sel][seen]).sum())
+        depth_ok += int(seen.sum())
+    return checked, agree, depth_ok
 
 
 class TestGeneration:
@@ -119,31 +154,7 @@ class TestGeneration:
 
 class TestGeometry:
     def test_projected_surface_points_hit_their_label_and_depth(self, tiny_site):
-        flight = read_flight(tiny_site / "flights" / "night")
-        xyz, cls = sample_surface_points(tiny_site, spacing_m=1.0, night=True)
-        R, C = flight.camera_pose("thermal", flight.truth)
-        cam = flight.cameras["thermal"]
-        checked = agree = depth_ok = 0
-        for i in range(len(flight.truth)):
-            fid = flight.truth.frame_id.iloc[i]
-            labels = cv2.imread(
-                str(flight.truth_path("labels", "thermal", fid)), cv2.IMREAD_UNCHANGED
-            )
-            depth = read_depth_png(flight.truth_path("depth", "thermal", fid))
-            X = (xyz - C[i]) @ R[i]  # world -> camera: x_cam = R^T (x - C)
-            uv, valid = cam.project(X)
-            px = np.round(uv[valid]).astype(int)
-            px = px[
-                (px[:, 0] >= 0) & (px[:, 0] < cam.width) & (px[:, 1] >= 0) & (px[:, 1] < cam.height)
-            ]
-            sel = np.flatnonzero(valid)[: len(px)]
-            d = depth[px[:, 1], px[:, 0]]
-            seen = (
-                np.abs(d - X[sel, 2]) < 0.05 * X[sel, 2] / 100 + 0.1
-            )  # the pixel sees this point, not an occluder
-            checked += seen.sum()
-            agree += (labels[px[seen, 1], px[seen, 0]] == cls[sel][seen]).sum()
-            depth_ok += seen.sum()
+        checked, agree, depth_ok = _projected_surface_agreement(tiny_site, "night")
         assert checked > 1000
         assert agree / checked > 0.97  # boundary pixels may differ
         assert depth_ok / checked > 0.5
@@ -223,6 +234,57 @@ class TestGeometry:
         l2 = x1 @ F.T
         dist = np.abs(np.sum(l2 * x2, 1)) / np.hypot(l2[:, 0], l2[:, 1])
         assert np.mean(dist < 2.0) > 0.8
+
+
+class TestExtraNightFlights:
+    """``fly_night``: more night flights over one site, to measure a localiser on many."""
+
+    def test_same_world_and_camera_new_route_and_errors(self, tiny_site, tmp_path):
+        own = read_flight(tiny_site / "flights" / "night")
+        a = fly_night(tiny_site, tmp_path / "a", seed=1, threads=1)
+        b = fly_night(tiny_site, tmp_path / "b", seed=1, threads=2)
+        c = fly_night(tiny_site, tmp_path / "c", seed=2)
+        assert _digest(a) == _digest(b)
+        assert _digest(a) != _digest(c)
+        # the world is the site's: its true night surface lands on the new flight's labels
+        checked, agree, depth_ok = _projected_surface_agreement(tiny_site, a)
+        assert checked > 1000
+        assert agree / checked > 0.97
+        assert depth_ok / checked > 0.5
+        fa, fc = read_flight(a), read_flight(c)
+        for f in (fa, fc):
+            assert f.kind == "night"
+            assert f.cameras == own.cameras and f.meta["time_of_day_h"] == own.meta["time_of_day_h"]
+            assert f.meta["agl_m"] == own.meta["agl_m"]
+            assert (f.frames.position_source == "vio").all()
+        assert (fa.meta["night_seed"], fc.meta["night_seed"]) == (1, 2)
+        # another route and another draw of the onboard prior's drift than the site's own
+        routes = [f.truth[["x_m", "y_m"]].to_numpy() for f in (own, fa, fc)]
+        n = min(len(r) for r in routes)
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            assert not np.allclose(routes[i][:n], routes[j][:n], atol=1.0)
+        drifts = {f.meta["vio_drift_fraction"] for f in (own, fa, fc)}
+        assert len(drifts) == 3
+        # the command line writes the same flight
+        from lightsout.cli import main
+
+        assert (
+            main(["twin-night", str(tiny_site), "--seed", "1", "--out", str(tmp_path / "d")]) == 0
+        )
+        assert _digest(tmp_path / "d") == _digest(a)
+
+    def test_bad_input(self, tiny_site, tmp_path):
+        with pytest.raises(FileNotFoundError, match="not a twin site"):
+            fly_night(tiny_site / "flights", tmp_path / "x", seed=1)
+        with pytest.raises(ValueError, match=">= 0"):
+            fly_night(tiny_site, tmp_path / "x", seed=-1)
+        out = fly_night(tiny_site, tmp_path / "x", seed=3)
+        before = _digest(out)
+        with pytest.raises(FileExistsError, match="overwrite"):
+            fly_night(tiny_site, out, seed=4)
+        assert _digest(out) == before  # the refused call wrote nothing
+        assert fly_night(tiny_site, out, seed=4, overwrite=True) == out
+        assert read_flight(out).meta["night_seed"] == 4
 
 
 class TestThermalPhysics:
