@@ -2,7 +2,9 @@
 
 Runs ``--steps`` Adam steps of DeepLabV3+ (class-weighted cross-entropy, as ``train.main``) on
 seeded random images of the preset's input size, after ``--warmup`` steps, and prints images/s per
-precision (fp32 and the mixed precision ``train`` uses: bf16 autocast on CPU, fp16 AMP on CUDA).
+precision (fp32, and mixed precision: bf16 autocast on CPU, fp16 AMP on CUDA), with what
+``train``'s ``precision: auto`` runs as on this machine (``train_auto_runs_as``: fp32 on a CPU
+without fast bf16, ``lightsout.segmentation.models.cpu_has_fast_bf16``).
 Examples::
 
     lightsout bench train --preset cpu               # mobilenet_v2, 256x256, CPU
@@ -105,6 +107,7 @@ def measure(
         "channels": channels,
         "layout": "channels_last" if channels_last else "contiguous",
         "precision": ("fp16-amp" if dev.type == "cuda" else "bf16-autocast") if mixed else "fp32",
+        "train_auto_runs_as": models.precision_name(dev, "auto"),  # what `precision: auto` picks
         "device": name,
         "steps": steps,
         "seconds": round(dt, 3),

@@ -367,18 +367,20 @@ def warp_rgb_to_thermal(
 
 @torch.no_grad()
 def predict_probs(
-    model: torch.nn.Module, img: np.ndarray, in_channels: int, device: torch.device
+    model: torch.nn.Module,
+    img: np.ndarray,
+    in_channels: int,
+    device: torch.device,
+    precision: str = "auto",
 ) -> torch.Tensor:
     """Run a model on one image -> its softmax ``(K, H, W)`` float32 (on ``device``); the image
-    is padded to a multiple of 16 and the prediction cropped back."""
+    is padded to a multiple of 16 and the prediction cropped back. ``precision``: as in
+    training (``models.autocast``: mixed precision where it is fast)."""
     h, w = img.shape[:2]
     H, W = -(-h // 16) * 16, -(-w // 16) * 16
     x = models.to_tensor_image(img, in_channels)[None]
     x = torch.nn.functional.pad(x, (0, W - w, 0, H - h))
-    autocast = torch.autocast(
-        device.type, dtype=torch.float16 if device.type == "cuda" else torch.bfloat16
-    )
-    with autocast:
+    with models.autocast(device, precision):
         logits = model(models.normalize(x.to(device)))
     return torch.softmax(logits.float(), 1)[0, :, :h, :w]
 

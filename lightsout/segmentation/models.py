@@ -58,6 +58,58 @@ RGB_MEAN, RGB_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 GREY_MEAN, GREY_STD = (0.5,), (0.25,)
 
 
+#: ``precision`` values of training and inference: ``auto`` (mixed precision where it is fast),
+#: ``fp32``, ``bf16`` (bf16 autocast even where it is emulated)
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def cpu_has_fast_bf16() -> bool:
+    """Whether oneDNN runs bf16 on this CPU natively (AVX-512 or AMX; torch's own test).
+
+    Where it does not (an AVX2-only CPU, such as most laptops' and some cloud AMD EPYCs), bf16
+    autocast is emulated: session 29's AVX2 AMD EPYC trained the default teacher's MobileNetV2 at
+    2.1 images/s in bf16 against 21.7 in fp32 (``lightsout bench train --preset cpu --size 128
+    --batch 8 --precision both``).
+    """
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch without oneDNN
+        return False
+
+
+def autocast_dtype(device: torch.device, precision: str = "auto") -> torch.dtype | None:
+    """The autocast dtype of ``precision`` on ``device``, or None for plain fp32.
+
+    ``auto``: fp16 on CUDA (with a GradScaler in training), bf16 on a CPU with fast bf16
+    (``cpu_has_fast_bf16``), fp32 on any other CPU. ``bf16``: bf16 everywhere. ``fp32``: none.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "fp32":
+        return None
+    if precision == "bf16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.float16
+    return torch.bfloat16 if device.type == "cpu" and cpu_has_fast_bf16() else None
+
+
+def autocast(device: torch.device, precision: str = "auto") -> torch.autocast:
+    """``torch.autocast`` for ``precision`` on ``device`` (``autocast_dtype``; disabled = fp32)."""
+    dtype = autocast_dtype(device, precision)
+    if dtype is None:
+        return torch.autocast(device.type, enabled=False)
+    return torch.autocast(device.type, dtype=dtype)
+
+
+def precision_name(device: torch.device, precision: str = "auto") -> str:
+    """What ``precision`` runs as on ``device``: ``fp32``, ``bf16-autocast`` or ``fp16-amp``."""
+    dtype = autocast_dtype(device, precision)
+    if dtype is None:
+        return "fp32"
+    return "fp16-amp" if dtype == torch.float16 else "bf16-autocast"
+
+
 def model_conf(preset: str | None = None, overrides: dict | None = None) -> dict:
     """Resolve a model config: defaults, then preset ``preset`` (a key of ``confs``), then overrides."""
     conf = dict(default_conf)

@@ -13,8 +13,11 @@ writes::
 
 Checkpoints hold only tensors and plain data, and are read with ``torch.load(weights_only=True)``.
 
-Precision: ``precision: auto`` uses bf16 autocast on CPU and fp16 autocast + GradScaler on CUDA;
-``fp32`` disables both. Multi-GPU: launch with ``torchrun --nproc_per_node N -m lightsout train
+Precision (``models.autocast``): ``precision: auto`` uses fp16 autocast + GradScaler on CUDA, bf16
+autocast on a CPU that runs bf16 natively (AVX-512 or AMX: ``models.cpu_has_fast_bf16``) and fp32
+on any other CPU, where bf16 is emulated and about 10x slower (session 29); ``bf16`` forces bf16
+autocast, ``fp32`` disables it. Each epoch of ``history.json`` records what ran (``precision``).
+Multi-GPU: launch with ``torchrun --nproc_per_node N -m lightsout train
 ...``; each rank takes a shard of the same seeded weighted sample, gradients are averaged by DDP,
 validation confusion matrices are summed over ranks, and rank 0 writes the files.
 
@@ -490,13 +493,19 @@ def _device(conf: dict, local_rank: int) -> torch.device:
     return torch.device(want)
 
 
+def _precision(conf: dict, device: torch.device) -> str:
+    """What ``conf["precision"]`` runs as on ``device`` (``models.precision_name``)."""
+    if conf["precision"] not in models.PRECISIONS:
+        raise ConfigError(
+            f"train.precision must be one of {', '.join(models.PRECISIONS)}, "
+            f"got {conf['precision']!r}"
+        )
+    return models.precision_name(device, conf["precision"])
+
+
 def _autocast(conf: dict, device: torch.device):
-    if conf["precision"] == "fp32":
-        return torch.autocast(device.type, enabled=False)
-    if conf["precision"] != "auto":
-        raise ConfigError(f"train.precision must be 'auto' or 'fp32', got {conf['precision']!r}")
-    dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
-    return torch.autocast(device.type, dtype=dtype)
+    _precision(conf, device)  # refuses an unknown value by its config name
+    return models.autocast(device, conf["precision"])
 
 
 def _save(obj: dict, path: Path) -> None:
@@ -676,9 +685,15 @@ def _main(
             np.round(cw.numpy(), 3).tolist(),
         )
     opt = torch.optim.Adam(model.parameters(), lr=conf["lr"], weight_decay=conf["weight_decay"])
-    scaler = torch.amp.GradScaler(
-        "cuda", enabled=device.type == "cuda" and conf["precision"] == "auto"
-    )
+    precision = _precision(conf, device)
+    scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16-amp")
+    if rank == 0:
+        logger.info(
+            "train: precision %s on %s (conf %r%s)", precision, device.type, conf["precision"],
+            "; this CPU has no fast bf16, so auto trains in fp32"
+            if device.type == "cpu" and conf["precision"] == "auto" and precision == "fp32"
+            else "",
+        )  # fmt: skip
     start, history, best_miou = 0, [], -1.0
     if state is not None:
         model.load_state_dict(state["model"])
@@ -755,6 +770,7 @@ def _main(
             "val_miou": miou,
             "val_pixel_accuracy": sc["pixel_accuracy"],
             "images_per_s": seen * world / dt if dt else None,
+            "precision": precision,
             "train_seconds": round(dt, 2),
             "val_seconds": round(val_dt, 2),
         }

@@ -341,7 +341,8 @@ class TestEvaluateInfer:
         for row in man[man.split == "val"].itertuples():
             img = cv2.cvtColor(cv2.imread(str(data[2] / row.image)), cv2.COLOR_BGR2RGB)
             lab = cv2.imread(str(data[2] / row.label), cv2.IMREAD_UNCHANGED)
-            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            # in the precision inference runs in here (bf16 only where it is fast)
+            with torch.no_grad(), models.autocast(torch.device("cpu")):
                 pred = model(
                     models.normalize(torch.from_numpy(img.transpose(2, 0, 1).copy())[None])
                 ).argmax(1)[0]
@@ -506,3 +507,70 @@ class TestDistill:
         assert hist[-1]["kd_loss"] < hist[0]["kd_loss"]  # it learns the teacher's distribution
         with pytest.raises(ConfigError, match="zoom_range"):
             train.main(dict(conf, zoom_range=[1.0, 2.0]), folder, tmp_path / "kd_zoom")
+
+
+def _cpu_flags() -> set[str] | None:
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return None
+    line = next((x for x in text.splitlines() if x.startswith("flags")), None)
+    return set(line.split(":", 1)[1].split()) if line else None
+
+
+class TestPrecision:
+    """``precision: auto``: mixed precision only where it is fast (``models.autocast``)."""
+
+    def test_choice_per_device_and_value(self, monkeypatch):
+        cpu, cuda = torch.device("cpu"), torch.device("cuda")
+        for fast, want in ((True, torch.bfloat16), (False, None)):
+            monkeypatch.setattr(models, "cpu_has_fast_bf16", lambda fast=fast: fast)
+            assert models.autocast_dtype(cpu, "auto") is want
+            assert models.autocast_dtype(cpu, "bf16") is torch.bfloat16  # forced
+            assert models.autocast_dtype(cpu, "fp32") is None
+            assert models.autocast_dtype(cuda, "auto") is torch.float16
+        assert models.precision_name(cpu, "auto") == "fp32"  # the last patch: no fast bf16
+        assert models.precision_name(cuda, "auto") == "fp16-amp"
+        assert models.precision_name(cpu, "bf16") == "bf16-autocast"
+        with pytest.raises(ValueError, match="fp16"):
+            models.autocast_dtype(cpu, "fp16")
+
+    def test_fast_bf16_follows_the_cpu_flags(self):
+        # the kernel's CPU flags are the independent reference: no AVX-512 and no AMX, no fast
+        # bf16 (oneDNN would emulate it); native bf16 instructions, fast bf16
+        flags = _cpu_flags()
+        if flags is None:
+            pytest.skip("no /proc/cpuinfo flags on this system")
+        if {"avx512_bf16", "amx_bf16"} & flags:
+            assert models.cpu_has_fast_bf16()
+        elif not any(f.startswith(("avx512", "amx")) for f in flags):
+            assert not models.cpu_has_fast_bf16()
+        else:
+            pytest.skip("AVX-512 without native bf16: oneDNN's own call, no reference here")
+
+    def test_auto_without_fast_bf16_trains_exactly_as_fp32(self, data, tmp_path, monkeypatch):
+        agg = data[2]
+        conf = dict(TINY, epochs=1, samples_per_epoch=16, num_threads=1)
+        fp32 = train.main(conf, agg, tmp_path / "fp32")
+        monkeypatch.setattr(models, "cpu_has_fast_bf16", lambda: False)
+        auto = train.main(dict(conf, precision="auto"), agg, tmp_path / "auto")
+        bf16 = train.main(dict(conf, precision="bf16"), agg, tmp_path / "bf16")
+        states = [torch.load(p, weights_only=True)["model"] for p in (fp32, auto, bf16)]
+        same = [all(torch.equal(s[k], states[0][k]) for k in states[0]) for s in states[1:]]
+        assert same == [True, False]  # auto is fp32 here; bf16 autocast is not
+        ran = [json.loads((p.parent / "history.json").read_text())[0]["precision"]
+               for p in (fp32, auto, bf16)]  # fmt: skip
+        assert ran == ["fp32", "fp32", "bf16-autocast"]
+        with pytest.raises(ConfigError, match="train.precision"):
+            train.main(dict(conf, precision="fp16"), agg, tmp_path / "bad")
+
+    def test_inference_auto_without_fast_bf16_is_fp32(self, trained, monkeypatch):
+        from lightsout.segmentation.align import predict_probs
+
+        model, _ = models.load_checkpoint(trained)
+        img = np.random.default_rng(0).integers(0, 256, (40, 56, 3), dtype=np.uint8)
+        cpu = torch.device("cpu")
+        ref = predict_probs(model, img, 3, cpu, precision="fp32")
+        monkeypatch.setattr(models, "cpu_has_fast_bf16", lambda: False)
+        assert torch.equal(predict_probs(model, img, 3, cpu), ref)
+        assert not torch.equal(predict_probs(model, img, 3, cpu, precision="bf16"), ref)

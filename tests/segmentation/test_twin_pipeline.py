@@ -128,7 +128,7 @@ def test_unsure_teacher_pixels_become_ignore(site, stages, tmp_path):
             cv2.imread(str(stages["aligned"] / "rgb" / f"{row.tile_id}.png")), cv2.COLOR_BGR2RGB
         )
         x = torch.from_numpy(rgb.transpose(2, 0, 1).copy())[None]
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.no_grad(), models.autocast(torch.device("cpu")):  # as align runs it here
             logits = model(models.normalize(x))
         conf[row.tile_id] = torch.softmax(logits.float(), 1)[0].max(0).values.numpy()
     threshold = float(np.median(np.concatenate([c.ravel() for c in conf.values()])))
