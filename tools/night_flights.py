@@ -94,7 +94,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True, help="folder for the flights and tracks")
     args = ap.parse_args()
     params = yaml.safe_load(args.params.read_text())
-    loc_conf = merge_conf((params.get("localize") or {}).get("conf") or {}, {"record": False}, "")
+    loc_conf = {**((params.get("localize") or {}).get("conf") or {}), "record": False}
     track_conf = (params.get("track") or {}).get("conf") or {}
     track_conf = merge_conf(
         merge_conf(fuse_track.default_conf, track_conf, "track"),
