@@ -16,15 +16,21 @@ and prints, per flight, RMSE_2D / median (m) and frames over 5 m of the prior, t
 fixes, the fused and the closed-loop tracks, then per site the flights whose closed loop meets
 the paper's 2.18 m, and the figures of all the site's frames pooled. ``--own`` adds the run's
 own night flight (``data/track/<site>``) as seed ``own``. A flight whose tracks are already in
-OUT is read back, not rerun (a new OUT reruns everything). Example (docs/tracking.md)::
+OUT is read back, not rerun (a new OUT reruns everything). To A/B the tracking on the same
+flights and fixes, ``--flights-from`` an earlier OUT reads its flights and fixes from there and
+writes only the tracks to OUT, with ``--track`` JSON overrides of ``track.conf`` (with ``--own``
+the run's own flight is then tracked anew too). Examples (docs/tracking.md, "Session 29")::
 
     python tools/night_flights.py --data data --params params.yaml --out /tmp/nights \\
-        --seeds 1 2 3 4 5 --own --sites pier vic city
+        --seeds 1 2 3 4 5 6 --own --sites pier vic city
+    python tools/night_flights.py --data data --out /tmp/nights_gate --flights-from /tmp/nights \\
+        --seeds 1 2 3 4 5 6 --own --track '{"filter": {"gate_prob": 0.99}}'
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -92,6 +98,13 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3, 4, 5])
     ap.add_argument("--own", action="store_true", help="add the run's own night flight")
     ap.add_argument("--out", type=Path, required=True, help="folder for the flights and tracks")
+    ap.add_argument(
+        "--flights-from",
+        type=Path,
+        default=None,
+        help="an earlier OUT whose flights and fixes to reuse (only tracks are made)",
+    )
+    ap.add_argument("--track", default="{}", help="JSON overrides of params' track.conf")
     args = ap.parse_args()
     params = yaml.safe_load(args.params.read_text())
     loc_conf = {**((params.get("localize") or {}).get("conf") or {}), "record": False}
@@ -101,30 +114,30 @@ def main() -> None:
         {"write_rrd": False, "yaw_study": {"max_frames": 0}},
         "track",
     )
+    track_conf = merge_conf(track_conf, json.loads(args.track), "track")
     d = args.data
     student = d / "seg" / "student" / "train" / "best.pt"
     confusion = d / "seg" / "student" / "confusion" / "confusion.json"
     frames = []
     for site in args.sites:
         map_dir = d / "map" / site / "map" / "map"
+        runs = [(seed, args.flights_from) for seed in args.seeds]
         if args.own:
-            frames.append(
-                _one_flight(
-                    site,
-                    "own",
-                    d / "sites" / site / "flights" / "night",
-                    d / "loc" / site,
-                    d / "track" / site,
-                )  # fmt: skip
-            )
-        for seed in args.seeds:
-            base = args.out / site
-            night, loc, trk = (base / f"{k}_{seed}" for k in ("night", "loc", "track"))
+            runs.insert(0, ("own", None))
+        for seed, src in runs:
+            trk = args.out / site / f"track_{seed}"
+            if seed == "own":
+                night, loc = d / "sites" / site / "flights" / "night", d / "loc" / site
+                if args.flights_from is None:
+                    trk = d / "track" / site  # the run's own tracks
+            else:
+                night, loc = ((src or args.out) / site / f"{k}_{seed}" for k in ("night", "loc"))
             t0 = time.perf_counter()
             if not (trk / "comparison.csv").exists():
-                if not (night / "frames.csv").exists():
-                    fly_night(d / "sites" / site, night, seed, overwrite=True)
-                loc_stage.localize_flight(loc_conf, night, map_dir, student, confusion, loc)
+                if src is None and seed != "own":
+                    if not (night / "frames.csv").exists():
+                        fly_night(d / "sites" / site, night, seed, overwrite=True)
+                    loc_stage.localize_flight(loc_conf, night, map_dir, student, confusion, loc)
                 fuse_track.main(
                     track_conf,
                     loc / "estimates.csv",
