@@ -339,9 +339,14 @@ def fly_night(
     seed: int,
     overwrite: bool = False,
     threads: int | None = None,
+    length_m: float | None = None,
+    agl_m: float | None = None,
 ) -> Path:
     """Fly another night flight over a generated site and write it to ``out_dir`` (a flight
     folder, ``lightsout.flight``'s layout, like the site's own ``flights/night``).
+
+    ``length_m``, ``agl_m``: the route's length and the flight's height above take-off
+    (default: the site's; a height whose footprint does not fit the site is refused).
 
     The world, the night's time, altitude and route length, the thermal camera (its fixed-pattern
     noise included) and the onboard error model are the site's (``site.yaml``); the route, the
@@ -371,14 +376,16 @@ def fly_night(
         )
     cams = cameras_for(c["_scale"])
     sc = c["_scale"]
-    agl = c["night_agl_m"] or c["_preset"]["night_agl_m"]
+    site_agl = c["night_agl_m"] or c["_preset"]["night_agl_m"]
+    agl = float(site_agl if agl_m is None else agl_m)
+    length = float(sc["night_length_m"] if length_m is None else length_m)
+    if agl <= 0 or length <= 0:
+        raise ValueError(f"night flight: agl_m and length_m must be > 0, got {agl}, {length}")
     # A three-word seed: the site's own streams are seeded by two words, so no seed here
     # repeats the site's own night flight.
     rng = np.random.default_rng([int(seed) + 1000, zlib.crc32(c["preset"].encode()), c["seed"]])
     half = site.extent_m / 2
-    plan = fl.night_plan(
-        half, cams["thermal"], agl, sc["night_length_m"], sc["night_spacing_m"], rng
-    )
+    plan = fl.night_plan(half, cams["thermal"], agl, length, sc["night_spacing_m"], rng)
     fl.check_inside(
         plan["xy"], half, fl.footprint_half_diagonal(cams["thermal"], 1.0) * plan["agl"] * 0.999,
         "night",

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 from lightsout.config import ConfigError
 from lightsout.flight import read_depth_png, read_flight
@@ -272,6 +273,23 @@ class TestExtraNightFlights:
             main(["twin-night", str(tiny_site), "--seed", "1", "--out", str(tmp_path / "d")]) == 0
         )
         assert _digest(tmp_path / "d") == _digest(a)
+
+    def test_length_and_height(self, tiny_site, tmp_path):
+        own = read_flight(tiny_site / "flights" / "night")
+        own_xy = own.truth[["x_m", "y_m"]].to_numpy()
+        own_len = np.linalg.norm(np.diff(own_xy, axis=0), axis=1).sum()
+        f = read_flight(fly_night(tiny_site, tmp_path / "a", seed=1, length_m=2 * own_len,
+                                  agl_m=80.0))  # fmt: skip
+        xy = f.truth[["x_m", "y_m"]].to_numpy()
+        flown = np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
+        assert 1.6 * own_len < flown < 2.2 * own_len  # frames every spacing along the route
+        assert f.meta["agl_m"] == [80.0, 80.0]
+        take_off = yaml.safe_load((tiny_site / "site.yaml").read_text())["take_off_z_m"]
+        np.testing.assert_allclose(f.truth.z_m, take_off + 80.0)
+        with pytest.raises(FlightPlanError):  # its footprint does not fit the tiny site
+            fly_night(tiny_site, tmp_path / "b", seed=1, agl_m=2000.0)
+        with pytest.raises(ValueError, match="> 0"):
+            fly_night(tiny_site, tmp_path / "b", seed=1, length_m=0.0)
 
     def test_bad_input(self, tiny_site, tmp_path):
         with pytest.raises(FileNotFoundError, match="not a twin site"):
