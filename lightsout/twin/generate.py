@@ -348,11 +348,18 @@ def fly_night(
     ``length_m``, ``agl_m``: the route's length and the flight's height above take-off
     (default: the site's; a height whose footprint does not fit the site is refused).
 
-    The world, the night's time, altitude and route length, the thermal camera (its fixed-pattern
-    noise included) and the onboard error model are the site's (``site.yaml``); the route, the
-    onboard errors (attitude, height, the VIO-like prior and its drift fraction) and each frame's
-    temporal noise are drawn from ``seed``, on streams that no site's own flights use. Use it to
-    measure a localiser on many flights of one map. Same site and seed, same files.
+    The world, the night's time, the thermal camera (its fixed-pattern noise included) and the
+    onboard error model are the site's (``site.yaml``), and so are the altitude and route length
+    unless given; the route, the onboard errors (attitude, height, the VIO-like prior and its
+    drift fraction) and each frame's temporal noise are drawn from ``seed``. Use it to measure a
+    localiser on many flights of one map. Same site and seed, same files.
+
+    The route and onboard errors come from ``default_rng([seed + 1000, crc32(preset), site
+    seed])``. numpy ignores trailing zero words, so on a seed-0 site that is the stream a site of
+    the same preset and seed ``seed`` draws its own pairs and night flights from (over another
+    world), and ``seed`` 0 draws its route from the numbers this site's pairs plan drew. The
+    routes still differ from the site's own night flight's (tested), but the streams are not
+    apart; session 29's seven-flight figures were made so, and a tag word here would change them.
     """
     site_dir, out = Path(site_dir), Path(out_dir)
     meta_path = site_dir / "site.yaml"
@@ -381,8 +388,7 @@ def fly_night(
     length = float(sc["night_length_m"] if length_m is None else length_m)
     if agl <= 0 or length <= 0:
         raise ValueError(f"night flight: agl_m and length_m must be > 0, got {agl}, {length}")
-    # A three-word seed: the site's own streams are seeded by two words, so no seed here
-    # repeats the site's own night flight.
+    # see the docstring: with a seed-0 site the last word is dropped by numpy
     rng = np.random.default_rng([int(seed) + 1000, zlib.crc32(c["preset"].encode()), c["seed"]])
     half = site.extent_m / 2
     plan = fl.night_plan(half, cams["thermal"], agl, length, sc["night_spacing_m"], rng)
