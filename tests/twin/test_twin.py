@@ -23,6 +23,7 @@ from lightsout.twin import (
 )
 from lightsout.twin.flights import FlightPlanError, night_plan
 from lightsout.twin.materials import MATERIAL_ID
+from lightsout.twin.presets import SCALES
 from lightsout.twin.render import THERMAL_DEFAULTS, surface_temperature
 from lightsout.twin.world import World
 
@@ -282,7 +283,12 @@ class TestExtraNightFlights:
                                   agl_m=80.0))  # fmt: skip
         xy = f.truth[["x_m", "y_m"]].to_numpy()
         flown = np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()
-        assert 1.6 * own_len < flown < 2.2 * own_len  # frames every spacing along the route
+        # frames every `night_spacing_m` of arc along a route of the length asked for (a route
+        # clipped at the site's edge may lose up to one spacing): the chords between them add
+        # up to no more than that length, and the frame count is the length over the spacing
+        length, spacing = 2 * own_len, SCALES["tiny"]["night_spacing_m"]
+        assert 0.8 * length < flown <= length
+        assert np.floor(length / spacing) <= len(xy) <= np.ceil(length / spacing)
         assert f.meta["agl_m"] == [80.0, 80.0]
         take_off = yaml.safe_load((tiny_site / "site.yaml").read_text())["take_off_z_m"]
         np.testing.assert_allclose(f.truth.z_m, take_off + 80.0)
