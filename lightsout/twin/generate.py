@@ -333,6 +333,24 @@ def _fly(
     bar.close()
 
 
+#: the last word of ``night_rng``'s seed: never zero, so numpy keeps every word before it
+NIGHT_STREAM_TAG = 0x4E494748  # "NIGH"
+
+
+def night_rng(preset: str, site_seed: int, seed: int) -> np.random.Generator:
+    """The stream an extra night flight (``fly_night``) draws its route and onboard errors from.
+
+    The site's own flights draw from ``default_rng([site_seed + 1000, crc32(preset)])``. Until
+    session 29 this was ``[seed + 1000, crc32(preset), site_seed]``: numpy drops trailing zero
+    words of a seed, so over a seed-0 site the night flight of seed ``K`` drew the very numbers a
+    seed-``K`` site of that preset draws its own flights from, and seed 0 this site's own. The
+    non-zero tag word last keeps every (preset, site seed, seed) on a stream of its own.
+    """
+    return np.random.default_rng(
+        [int(seed) + 1000, zlib.crc32(preset.encode()), int(site_seed), NIGHT_STREAM_TAG]
+    )
+
+
 def fly_night(
     site_dir: str | Path,
     out_dir: str | Path,
@@ -354,12 +372,9 @@ def fly_night(
     drift fraction) and each frame's temporal noise are drawn from ``seed``. Use it to measure a
     localiser on many flights of one map. Same site and seed, same files.
 
-    The route and onboard errors come from ``default_rng([seed + 1000, crc32(preset), site
-    seed])``. numpy ignores trailing zero words, so on a seed-0 site that is the stream a site of
-    the same preset and seed ``seed`` draws its own pairs and night flights from (over another
-    world), and ``seed`` 0 draws its route from the numbers this site's pairs plan drew. The
-    routes still differ from the site's own night flight's (tested), but the streams are not
-    apart; session 29's seven-flight figures were made so, and a tag word here would change them.
+    The route and onboard errors come from ``night_rng``: a stream of its own, apart from the
+    site's (session 30; session 29's seven-flight figures were made on streams that coincided
+    with another site's on seed-0 sites, see ``night_rng``).
     """
     site_dir, out = Path(site_dir), Path(out_dir)
     meta_path = site_dir / "site.yaml"
@@ -388,8 +403,7 @@ def fly_night(
     length = float(sc["night_length_m"] if length_m is None else length_m)
     if agl <= 0 or length <= 0:
         raise ValueError(f"night flight: agl_m and length_m must be > 0, got {agl}, {length}")
-    # see the docstring: with a seed-0 site the last word is dropped by numpy
-    rng = np.random.default_rng([int(seed) + 1000, zlib.crc32(c["preset"].encode()), c["seed"]])
+    rng = night_rng(c["preset"], c["seed"], int(seed))
     half = site.extent_m / 2
     plan = fl.night_plan(half, cams["thermal"], agl, length, sc["night_spacing_m"], rng)
     fl.check_inside(

@@ -241,6 +241,35 @@ class TestGeometry:
 class TestExtraNightFlights:
     """``fly_night``: more night flights over one site, to measure a localiser on many."""
 
+    def test_streams_apart_from_every_site_flight(self):
+        """The extra flight's stream differs from the site's own and from any other site's.
+
+        Independent reference: the site's own flights draw from ``default_rng([seed + 1000,
+        crc32(preset)])`` (``generate_twin``); session 29's stream equalled it on seed-0 sites.
+        """
+        import zlib
+
+        from lightsout.twin.generate import night_rng
+
+        def draws(rng):
+            return rng.random(8)
+
+        for preset in ("pier", "west"):
+            crc = zlib.crc32(preset.encode())
+            site_streams = {k: draws(np.random.default_rng([k + 1000, crc])) for k in range(4)}
+            # the flaw it fixes: without the tag, a seed-0 site's night seed K is site K's stream
+            legacy = draws(np.random.default_rng([2 + 1000, crc, 0]))
+            assert np.array_equal(legacy, site_streams[2])
+            ours = {(s, k): draws(night_rng(preset, s, k)) for s in range(3) for k in range(4)}
+            for a in ours.values():
+                assert not any(np.array_equal(a, b) for b in site_streams.values())
+            keys = list(ours)
+            for i, a in enumerate(keys):
+                for b in keys[i + 1 :]:
+                    assert not np.array_equal(ours[a], ours[b]), (a, b)
+            # same inputs, same stream
+            assert np.array_equal(draws(night_rng(preset, 0, 3)), ours[(0, 3)])
+
     def test_same_world_and_camera_new_route_and_errors(self, tiny_site, tmp_path):
         own = read_flight(tiny_site / "flights" / "night")
         a = fly_night(tiny_site, tmp_path / "a", seed=1, threads=1)
