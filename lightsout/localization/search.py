@@ -32,6 +32,14 @@ Configuration (``default_conf``; override with ``merge_conf``, unknown keys are 
   its optimum then lacks a 3x3 neighbourhood and the frame is flagged "ambiguous" ("optimum on
   the border of the final grid"; 10 of the default run's 60 vic frames at 175 m AGL).
 - ``subgrid``: refine the final grid optimum by a quadratic fit (also gives the Hessian).
+- ``prior_loss_per_nat``: how much loss one nat of the position prior weighs when the search
+  chooses its basin (0 = not at all, the paper's search). Where a frame carries ``prior_cov`` (the
+  closed loop's prediction; the open loop has none) every level but the final one minimises
+  ``L(t) + prior_loss_per_nat * m2(t) / 2``, ``m2`` the squared Mahalanobis distance of ``t``
+  from ``prior_xy`` under ``prior_cov + prior_spread(spacing)``; the final level descends on the
+  loss alone from there, so the fix and its covariance are the likelihood's, in the basin the
+  posterior prefers. The ambiguity test then reads the first level's posterior. Calibrate with
+  ``calibrate_prior_weight`` (docs/localization.md, "The prediction as a prior").
 - ``backend``: ``"fast"`` or ``"reference"``; ``device``: torch device for the fast path;
   ``reverse``: the fast reverse term, ``"splat"`` (distance images of splatted points; blocks keep
   the motion error under ``splat_tol`` candidate spacings) or ``"exact"`` (KD-tree pairs, blocks of ``block_px``); see ``loss.py``.
@@ -82,6 +90,7 @@ default_conf: dict = {
     "temperature": 0.28,  # lightsout bench calibrate (docs/localization.md, Confidence and status)
     "model_sigma_m": 0.0,  # isotropic error the curvature cannot see (map, segmentation); see docstring
     "max_std_m": 5.0,
+    "prior_loss_per_nat": 0.0,  # weight of the prior's nats in the basin choice; 0 = off (paper)
     "subgrid": True,
     "final_level": "climb",
     "climb_recentres": 2,
@@ -109,6 +118,8 @@ class FrameInput:
         prior_xy: (2,) position prior (ENU x, y) of the reference.
         search_radius_m: this frame's search radius r (None = the conf's ``search_radius_m``), e.g.
             from a filter's predicted covariance.
+        prior_cov: (2, 2) covariance of ``prior_xy`` (m^2), e.g. a filter's prediction; with the
+            conf's ``prior_loss_per_nat`` > 0 it weighs in the basin choice (module docstring).
     """
 
     frame_id: str
@@ -120,6 +131,7 @@ class FrameInput:
     centre_offset_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
     confidence: np.ndarray | None = None
     search_radius_m: float | None = None
+    prior_cov: np.ndarray | None = None
 
 
 @dataclass
@@ -139,6 +151,8 @@ class FrameResult:
     surfaces: list = field(
         default_factory=list
     )  # per level: (cands (M, 2), loss (M,), shape (n, n))
+    # how far the prior moved the first level's choice: |argmin posterior - argmin loss| (m)
+    prior_moved_m: float = 0.0
 
 
 class MapIndex:
@@ -259,6 +273,7 @@ def coarse_to_fine(
     refine_half_width: float,
     final_level: str = "grid",
     recentres: int = 0,
+    penalty=None,
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """Coarse-to-fine grid search over the square [-radius, radius]^2 around ``prior_xy``.
 
@@ -277,6 +292,9 @@ def coarse_to_fine(
             a level ``centre`` and ``half_width`` stay the same (the area the level may visit).
         prior_xy: (2,) centre of the search region.
         final_level: "grid" or "climb".
+        penalty: optional ``penalty(cands (M, 2)) -> (M,)`` added to the losses when every level
+            but the last chooses its best (a prior's negative log density in loss units); the
+            last level's choice is the loss's alone. The surfaces returned hold the losses alone.
 
     Returns:
         Per level ``(cands (n*n, 2), loss (n*n,), n)``; the optimum is the last level's argmin
@@ -304,7 +322,9 @@ def coarse_to_fine(
         cands, n = grid_around(centre, hw, spacings[lvl])
         loss = run(lvl, centre, hw, cands, np.inf)
         surfaces.append((cands, loss, n))
-        centre = cands[int(np.argmin(loss))]
+        last = lvl == len(spacings) - 1
+        choose = loss if penalty is None or last else loss + penalty(cands)
+        centre = cands[int(np.argmin(choose))]
     if final_level == "climb":
         lvl, step = len(spacings) - 1, spacings[-1]
         hw = (refine_half_width * spacings[-2] if len(spacings) > 1 else radius) + step
@@ -384,6 +404,11 @@ class Localizer:
         if not self.conf["model_sigma_m"] >= 0:
             raise ValueError(
                 f"localize.model_sigma_m must be >= 0 (metres), got {self.conf['model_sigma_m']!r}"
+            )
+        if not self.conf["prior_loss_per_nat"] >= 0:
+            raise ValueError(
+                "localize.prior_loss_per_nat must be >= 0 (loss per nat), got "
+                f"{self.conf['prior_loss_per_nat']!r}"
             )
         n = self.conf["climb_recentres"]
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
@@ -544,6 +569,7 @@ class Localizer:
             n_visible.update(zip(map(tuple, cands), res["n_visible"], strict=True))
             return res["loss"]
 
+        penalty = self._prior_penalty(fr)
         surfaces = coarse_to_fine(
             evaluate,
             np.asarray(fr.prior_xy, np.float64),
@@ -552,6 +578,7 @@ class Localizer:
             c["refine_half_width"],
             c["final_level"],
             int(c["climb_recentres"]),
+            penalty,
         )
         cands, loss, n = surfaces[-1]
         best = int(np.argmin(loss))
@@ -566,9 +593,14 @@ class Localizer:
             )
         xy, cov, cov_note = self._refine(surfaces[-1], best)
         cov = cov + c["model_sigma_m"] ** 2 * np.eye(2)  # NaN (no fit) stays NaN
-        contrast = _contrast(surfaces[0])
+        contrast = _contrast(surfaces[0])  # the evidence is the loss's alone
         status, reason = "ok", ""
-        amb, spread = self._ambiguity(surfaces[0])
+        first, moved = surfaces[0], 0.0
+        if penalty is not None:  # is there a competing basin once the prior has weighed in?
+            post = first[1] + penalty(first[0])
+            moved = float(np.linalg.norm(first[0][np.argmin(post)] - first[0][np.argmin(first[1])]))
+            first = (first[0], post, first[2])
+        amb, spread = self._ambiguity(first)
         if amb and np.all(np.isfinite(cov)):
             cov = cov + spread  # the local curvature alone would claim too much certainty
         gate = c["min_edge_density"] * fr.camera.width * fr.camera.height
@@ -598,7 +630,31 @@ class Localizer:
             n_vis,
             1e3 * (time.perf_counter() - t0),
             surfaces,
+            moved,
         )
+
+    def _prior_penalty(self, fr: FrameInput):
+        """``cands -> prior_loss_per_nat * m2 / 2`` for a frame with ``prior_cov``, else None.
+
+        ``m2`` is under ``prior_cov`` plus, per axis, the variance of the first level's grid
+        quantisation (``spacing^2 / 12``) and ``model_sigma_m^2``: a candidate stands for its
+        cell, and the map itself is off by that much.
+        """
+        w = float(self.conf["prior_loss_per_nat"])
+        if w == 0 or fr.prior_cov is None:
+            return None
+        s0 = float(self.conf["spacings_m"][0])
+        S = np.asarray(fr.prior_cov, np.float64) + (
+            s0**2 / 12 + self.conf["model_sigma_m"] ** 2
+        ) * np.eye(2)
+        W = np.linalg.inv(S)
+        mu = np.asarray(fr.prior_xy, np.float64)
+
+        def penalty(cands: np.ndarray) -> np.ndarray:
+            d = np.asarray(cands, np.float64) - mu
+            return 0.5 * w * np.einsum("mi,ij,mj->m", d, W, d)
+
+        return penalty
 
     def _check_input(self, fr: FrameInput) -> str:
         if fr.labels is None:
@@ -625,6 +681,15 @@ class Localizer:
             np.isfinite(fr.search_radius_m) and fr.search_radius_m > 0
         ):
             return f"search radius must be a positive number, got {fr.search_radius_m}"
+        if fr.prior_cov is not None:
+            P = np.asarray(fr.prior_cov, np.float64)
+            if (
+                P.shape != (2, 2)
+                or not np.all(np.isfinite(P))
+                or not np.allclose(P, P.T)
+                or np.linalg.eigvalsh(P).min() < 0
+            ):
+                return f"prior covariance must be a finite, symmetric, non-negative 2x2, got {P.tolist()}"
         return ""
 
     def _refine(self, surface, best: int) -> tuple[np.ndarray, np.ndarray, str]:
@@ -710,3 +775,48 @@ def calibrate_temperature(errors_xy: np.ndarray, cov: np.ndarray) -> float:
         raise ValueError("no frame with a finite error and covariance to calibrate on")
     m2 = np.einsum("ni,nij,nj->n", errors_xy[ok], np.linalg.inv(cov[ok]), errors_xy[ok])
     return float(np.median(m2) / (2 * np.log(2)))
+
+
+def calibrate_prior_weight(
+    surfaces: list[tuple[np.ndarray, np.ndarray]], truths_xy: np.ndarray
+) -> float:
+    """``prior_loss_per_nat`` fitted on whole-region loss surfaces of frames with known truth.
+
+    Reads each surface as a likelihood over its candidates, ``p(t_i) ~ exp(-L_i / w)``, and
+    returns the ``w`` (loss per nat) under which the candidates nearest the truths are the most
+    probable (maximum likelihood). With it, the loss's and a Gaussian prior's nats add up: the
+    basin choice of the closed loop (``prior_loss_per_nat``) is the posterior's.
+
+    Args:
+        surfaces: per frame ``(cands (M, 2), loss (M,))``, the first level of a search about a
+            prior that does not know the truth (the open loop's); non-finite losses are outside.
+        truths_xy: (N, 2) true positions.
+
+    Returns:
+        The fitted weight, in [1e-4, 1e2] times the surfaces' median loss contrast.
+    """
+    from scipy.optimize import minimize_scalar
+
+    gaps, hits = [], []
+    for (cands, loss), t in zip(surfaces, np.asarray(truths_xy, np.float64), strict=True):
+        fin = np.isfinite(loss)
+        if fin.sum() < 2 or not np.all(np.isfinite(t)):
+            continue
+        c, g = np.asarray(cands)[fin], np.asarray(loss)[fin] - float(np.min(loss[fin]))
+        gaps.append(g)
+        hits.append(int(np.argmin(np.linalg.norm(c - t, axis=1))))
+    if not gaps:
+        raise ValueError("no surface with two finite candidates and a finite truth to calibrate on")
+    scale = float(np.median([np.median(g) for g in gaps])) or 1.0
+
+    def nll(log_w: float) -> float:
+        w = np.exp(log_w)
+        total = 0.0
+        for g, i in zip(gaps, hits, strict=True):
+            z = -g / w
+            total -= z[i] - (z.max() + np.log(np.exp(z - z.max()).sum()))
+        return total
+
+    lo, hi = np.log(scale * 1e-4), np.log(scale * 1e2)
+    res = minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
+    return float(np.exp(res.x))

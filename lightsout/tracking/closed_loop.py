@@ -26,7 +26,8 @@ initial radius (``radius_k * init_sigma_m``, clipped).
 ``run_closed_loop`` returns one row per frame: the filter's ``FUSED_COLUMNS`` (among them the
 track smoothed after the flight, ``smooth_*``: ``lightsout.tracking.smooth``) plus the fix the
 search produced (``fix_x_m, fix_y_m, fix_cov_*``, ``fix_reason``, ``loss``, ``yaw_deg`` of the
-yaw search or 0, ``localize_ms``). ``fixes_table`` turns it back into a fixes table
+yaw search or 0, ``localize_ms``, and ``prior_moved_m``: how far the prediction, weighed as a
+prior by a localiser with ``prior_loss_per_nat`` > 0, moved the search's first-level choice). ``fixes_table`` turns it back into a fixes table
 (``FIX_COLUMNS``) for ``compare_tracks``.
 
 Configuration (``default_conf``): ``filter`` (overrides of the filter's defaults), ``localize``
@@ -66,7 +67,7 @@ default_conf: dict[str, Any] = {
 CLOSED_LOOP_COLUMNS = [
     *FUSED_COLUMNS,
     "fix_x_m", "fix_y_m", "fix_cov_xx", "fix_cov_xy", "fix_cov_yy", "fix_reason", "loss",
-    "yaw_deg", "localize_ms",
+    "yaw_deg", "localize_ms", "prior_moved_m",
 ]  # fmt: skip
 
 
@@ -126,7 +127,14 @@ def run_closed_loop(
             centre, radius = filt.position, filt.search_radius()
         else:
             centre, radius = filt.predict(pxy[k] - pxy[k - 1], t[k] - t[k - 1])
-        fr = replace(frames[k], prior_xy=np.asarray(centre, float), search_radius_m=float(radius))
+        # the prediction's covariance goes with it: a localiser whose conf weighs the prior
+        # (``prior_loss_per_nat``) chooses its basin by the posterior
+        fr = replace(
+            frames[k],
+            prior_xy=np.asarray(centre, float),
+            search_radius_m=float(radius),
+            prior_cov=filt.position_cov.copy(),
+        )
         res, yaw_deg, ms = _localize(localizer, fr, c["yaw"])
         fix = Fix(res.frame_id, res.status, np.asarray(res.xy, float), np.asarray(res.cov, float))
         out = filt.update(fix)
@@ -141,6 +149,7 @@ def run_closed_loop(
             "fix_x_m": res.xy[0], "fix_y_m": res.xy[1], "fix_cov_xx": res.cov[0, 0],
             "fix_cov_xy": res.cov[0, 1], "fix_cov_yy": res.cov[1, 1], "fix_reason": res.reason,
             "loss": res.loss, "yaw_deg": yaw_deg, "localize_ms": ms,
+            "prior_moved_m": res.prior_moved_m,
         })  # fmt: skip
         logger.debug(
             "frame %s: r=%.1f m, fix %s, %s, %s",

@@ -6,6 +6,7 @@ from lightsout.geometry.geodesy import LocalFrame
 from lightsout.localization.search import (
     FrameInput,
     Localizer,
+    calibrate_prior_weight,
     calibrate_temperature,
     coarse_to_fine,
     quadratic_fit,
@@ -113,6 +114,32 @@ class TestCoarseToFine:
         coarse_to_fine(evaluate, np.array([100.0, 50.0]), 10.0, [4.0, 1.0], 2.0)
         allc = np.concatenate(seen)
         assert np.all(np.abs(allc - [100.0, 50.0]) <= 10.0 + 1e-9)
+
+    def test_penalty_chooses_the_basin_and_the_loss_places_the_fix(self):
+        # two wells: A deeper but 20 m from the prior, B 0.3 shallower and 1.4 m from it. The
+        # penalty (a prior about B) makes the coarse levels choose B; the final descent is the
+        # loss's alone, so the fix is B's own minimum, not pulled towards the prior's centre
+        a, b, prior = np.array([12.0, 0.0]), np.array([-8.0, 4.0]), np.array([-7.0, 3.0])
+
+        def evaluate(level, centre, hw, cands):
+            da = np.linalg.norm(cands - a, axis=1)
+            db = np.linalg.norm(cands - b, axis=1)
+            return np.minimum(np.minimum(da, 6.0), np.minimum(db, 6.0) + 0.3)
+
+        def penalty(cands):
+            return 0.1 * np.sum((cands - prior) ** 2, axis=1)
+
+        for final in ("grid", "climb"):
+            plain = coarse_to_fine(evaluate, prior, 30.0, [4.0, 1.0, 0.25], 1.0, final)
+            pen = coarse_to_fine(evaluate, prior, 30.0, [4.0, 1.0, 0.25], 1.0, final, 0, penalty)
+            best = [s[-1][0][np.argmin(s[-1][1])] for s in (plain, pen)]
+            np.testing.assert_allclose(best[0], a, atol=1e-9)
+            np.testing.assert_allclose(best[1], b, atol=1e-9)
+            # the surfaces hold the losses alone
+            cands, loss, _ = pen[0]
+            inside = np.isfinite(loss)
+            assert inside.sum() > 200
+            np.testing.assert_array_equal(loss[inside], evaluate(0, prior, 30.0, cands[inside]))
 
     def test_quadratic_fit_recovers_a_quadratic(self):
         H = np.array([[3.0, 0.5], [0.5, 1.0]])
@@ -245,6 +272,68 @@ class TestLocalizer:
         )
         res = Localizer(m, None, {"search_radius_m": 10.0}).localize(fr)
         assert res.status == "ambiguous"
+
+    def test_prior_weighs_in_the_basin_choice(self, small_camera):
+        # a scene that repeats every 12 m in x: the truth and its copies 12 m apart are basins
+        # of nearly one loss, and about a centre 3 m from the truth the loss alone prefers the
+        # copy 12 m the other way. A prior about that centre makes the search choose the truth,
+        # at the loss's own optimum (3 m from the prior's centre), and no longer ambiguous
+        n = 800
+        ground = np.full((n, n), LOW_VEGETATION, np.uint8)
+        for x0 in range(0, n, 48):
+            ground[:, x0 : x0 + 16] = IMPERVIOUS
+        for y0 in range(0, n, 160):
+            ground[y0 : y0 + 20, :] = WATER  # y observable, with a period far beyond the search
+        s = SyntheticScene(ground, 0.25, np.zeros((0, 5)))
+        m = edge_map(s)
+        R = R_enu_from_cv_dji(0.0, -90.0, 0.0)
+        C = np.array([100.0, 100.0, 100.0])
+        labels = render_labels(s, small_camera, R, C)
+        centre = C[:2] + [3.0, -0.4]
+
+        def run(conf, **kw):
+            fr = FrameInput("p", labels, small_camera, R, C[2], centre, **kw)
+            return Localizer(m, None, {"search_radius_m": 18.0, **conf}).localize(fr)
+
+        tight = 4.0 * np.eye(2)
+        off = run({}, prior_cov=tight)
+        assert off.status == "ambiguous"
+        assert np.linalg.norm(off.xy - (C[:2] - [12.0, 0.0])) < 0.25  # the copy, by the loss
+        unweighed = run({"prior_loss_per_nat": 1.0})  # no prior_cov: nothing to weigh
+        np.testing.assert_array_equal(off.xy, unweighed.xy)
+        assert off.prior_moved_m == unweighed.prior_moved_m == 0.0
+        on = run({"prior_loss_per_nat": 1.0}, prior_cov=tight)
+        assert np.linalg.norm(on.xy - C[:2]) < 0.25 and on.status == "ok"
+        assert on.prior_moved_m >= 8.0
+        # the copies spread the unweighed fix's covariance over metres; the prior's basin alone not
+        sigma = [np.sqrt(np.linalg.eigvalsh(r.cov).max()) for r in (off, on)]
+        assert sigma[0] > 5.0 and sigma[1] < 0.5
+        # a prior that weighs nothing (huge covariance) changes nothing
+        wide = run({"prior_loss_per_nat": 1.0}, prior_cov=1e8 * np.eye(2))
+        np.testing.assert_array_equal(wide.xy, off.xy)
+        with pytest.raises(ValueError, match="prior_loss_per_nat must be >= 0"):
+            Localizer(m, None, {"prior_loss_per_nat": -0.1})
+        for bad in (np.full((2, 2), np.nan), np.array([[1.0, 0.5], [0.0, 1.0]]), -np.eye(2)):
+            r = run({"prior_loss_per_nat": 1.0}, prior_cov=bad)
+            assert r.status == "bad_input" and "prior covariance" in r.reason
+
+    def test_calibrate_prior_weight_recovers_the_weight_that_drew_the_truths(self):
+        # truths drawn from exp(-L / w) over random surfaces: the fit gives w back
+        rng = np.random.default_rng(3)
+        g = np.arange(-5, 6) * 4.0
+        gy, gx = np.meshgrid(g, g, indexing="ij")
+        cands = np.stack([gx.ravel(), gy.ravel()], -1)
+        for w in (0.05, 0.5):
+            surfaces, truths = [], []
+            for _ in range(400):
+                loss = 2.0 + np.abs(rng.normal(0.0, 1.5, len(cands)))
+                p = np.exp(-(loss - loss.min()) / w)
+                i = rng.choice(len(cands), p=p / p.sum())
+                surfaces.append((cands, loss))
+                truths.append(cands[i] + rng.uniform(-1.9, 1.9, 2))  # nearest is still cell i
+            assert calibrate_prior_weight(surfaces, np.array(truths)) == pytest.approx(w, rel=0.15)
+        with pytest.raises(ValueError, match="no surface"):
+            calibrate_prior_weight([(cands, np.full(len(cands), np.inf))], np.zeros((1, 2)))
 
     def test_calibrate_temperature(self):
         rng = np.random.default_rng(0)

@@ -86,16 +86,22 @@ def test_rejected_fixes_widen_the_radius_up_to_the_cap_and_say_dead_reckoning(wo
     # frames 3.. have no class map: bad_input, never usable, so nothing shrinks the covariance
     frames = frames[:3] + [FrameInput(f.frame_id, None, f.camera, f.R_enu_from_cam, f.height_m,
                                       f.prior_xy) for f in frames[3:]]  # fmt: skip
-    seen = []
+    seen, covs = [], []
 
     class Spy(Localizer):
         def localize(self, fr):
             seen.append(fr.search_radius_m)
+            covs.append(fr.prior_cov)
             return super().localize(fr)
 
     conf = {"filter": {"drift_per_m": 0.03, "radius_max_m": 60.0}}
     cl = run_closed_loop(Spy(smap, None, {}), frames, prior, conf)
     np.testing.assert_allclose(seen, cl.search_radius_m.to_numpy())  # what the localiser was given
+    # and the prediction's covariance: the initial one, then where no fix was taken (frames 3..)
+    # the track's covariance after the frame is the prediction's
+    np.testing.assert_allclose(covs[0], 10.0**2 * np.eye(2))
+    P = cl[["cov_xx", "cov_xy", "cov_xy", "cov_yy"]].to_numpy().reshape(-1, 2, 2)
+    np.testing.assert_allclose(np.array(covs[3:]), P[3:], rtol=1e-12)
     r = cl.search_radius_m.to_numpy()[3:]
     assert (cl.decision.iloc[3:] == "skipped_status").all()
     assert np.all(np.diff(r) >= -1e-9), "the radius must not shrink while fixes are rejected"
