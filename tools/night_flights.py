@@ -76,6 +76,14 @@ def _one_flight(site: str, seed: str, flight_dir: Path, loc: Path, trk: Path) ->
     return pd.concat(rows, ignore_index=True)
 
 
+def _deep_update(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s values, nested dicts merged (neither is modified)."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_update(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def _summary(e: np.ndarray) -> dict:
     """RMSE_2D, median and % over 5 m of the frames' errors; a missing position counts as a miss
     in the coverage, not in the error figures."""
@@ -108,13 +116,14 @@ def main() -> None:
     args = ap.parse_args()
     params = yaml.safe_load(args.params.read_text())
     loc_conf = {**((params.get("localize") or {}).get("conf") or {}), "record": False}
-    track_conf = (params.get("track") or {}).get("conf") or {}
+    # the profile's overrides with --track's over them, merged once over the stage's defaults:
+    # sections the defaults leave open (closed_loop.localize) take any key their own code knows
+    track_conf = _deep_update((params.get("track") or {}).get("conf") or {}, json.loads(args.track))
     track_conf = merge_conf(
         merge_conf(fuse_track.default_conf, track_conf, "track"),
         {"write_rrd": False, "yaw_study": {"max_frames": 0}},
         "track",
     )
-    track_conf = merge_conf(track_conf, json.loads(args.track), "track")
     d = args.data
     student = d / "seg" / "student" / "train" / "best.pt"
     confusion = d / "seg" / "student" / "confusion" / "confusion.json"
@@ -178,6 +187,12 @@ def main() -> None:
                 line.append(f"  {t}: {s['rmse']:.2f} / {s['median']:.2f}, {s['gt5']:.1f}% > 5 m"
                             f" ({len(g)} frames, coverage {100 * s['cov']:.0f}%)")  # fmt: skip
         print("\n".join(line), flush=True)
+    loop = per[per.track == "closed_loop"]
+    print(f"all sites: {len(loop)} flights, closed loop under {BAR_M} m on "
+          f"{int((loop.rmse <= BAR_M).sum())}")  # fmt: skip
+    for t in TRACKS:
+        s = _summary(allf[allf.track == t].err_m.to_numpy(float))
+        print(f"  {t}: {s['rmse']:.2f} / {s['median']:.2f}, {s['gt5']:.1f}% > 5 m")
 
 
 if __name__ == "__main__":
