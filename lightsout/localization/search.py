@@ -91,7 +91,6 @@ default_conf: dict = {
     "model_sigma_m": 0.0,  # isotropic error the curvature cannot see (map, segmentation); see docstring
     "max_std_m": 5.0,
     "prior_loss_per_nat": 0.0,  # weight of the prior's nats in the basin choice; 0 = off (paper)
-    "prior_use": "choose",  # "choose": the posterior's basin; "flag": the loss's, ambiguous if disputed
     "subgrid": True,
     "final_level": "climb",
     "climb_recentres": 2,
@@ -154,8 +153,6 @@ class FrameResult:
     )  # per level: (cands (M, 2), loss (M,), shape (n, n))
     # how far the prior moved the first level's choice: |argmin posterior - argmin loss| (m)
     prior_moved_m: float = 0.0
-    # with ``prior_use: flag``: the prior prefers a basin farther than ``ambiguity.distance_m``
-    disputed: bool = False
 
 
 class MapIndex:
@@ -408,10 +405,6 @@ class Localizer:
             raise ValueError(
                 f"localize.model_sigma_m must be >= 0 (metres), got {self.conf['model_sigma_m']!r}"
             )
-        if self.conf["prior_use"] not in ("choose", "flag"):
-            raise ValueError(
-                f"localize.prior_use must be 'choose' or 'flag', got {self.conf['prior_use']!r}"
-            )
         if not self.conf["prior_loss_per_nat"] >= 0:
             raise ValueError(
                 "localize.prior_loss_per_nat must be >= 0 (loss per nat), got "
@@ -577,7 +570,6 @@ class Localizer:
             return res["loss"]
 
         penalty = self._prior_penalty(fr)
-        flag_only = c["prior_use"] == "flag"
         surfaces = coarse_to_fine(
             evaluate,
             np.asarray(fr.prior_xy, np.float64),
@@ -586,7 +578,7 @@ class Localizer:
             c["refine_half_width"],
             c["final_level"],
             int(c["climb_recentres"]),
-            None if flag_only else penalty,
+            penalty,
         )
         cands, loss, n = surfaces[-1]
         best = int(np.argmin(loss))
@@ -607,11 +599,8 @@ class Localizer:
         if penalty is not None:  # is there a competing basin once the prior has weighed in?
             post = first[1] + penalty(first[0])
             moved = float(np.linalg.norm(first[0][np.argmin(post)] - first[0][np.argmin(first[1])]))
-            if not flag_only:
-                first = (first[0], post, first[2])
+            first = (first[0], post, first[2])
         amb, spread = self._ambiguity(first)
-        # "flag": the fix is the loss's; the prior disputes it when it prefers a basin that far
-        disputed = flag_only and moved > c["ambiguity"]["distance_m"]
         if amb and np.all(np.isfinite(cov)):
             cov = cov + spread  # the local curvature alone would claim too much certainty
         gate = c["min_edge_density"] * fr.camera.width * fr.camera.height
@@ -642,7 +631,6 @@ class Localizer:
             1e3 * (time.perf_counter() - t0),
             surfaces,
             moved,
-            disputed,
         )
 
     def _prior_penalty(self, fr: FrameInput):

@@ -136,13 +136,7 @@ def run_closed_loop(
             prior_cov=filt.position_cov.copy(),
         )
         res, yaw_deg, ms = _localize(localizer, fr, c["yaw"])
-        fix = Fix(
-            res.frame_id,
-            res.status,
-            np.asarray(res.xy, float),
-            np.asarray(res.cov, float),
-            res.disputed,
-        )
+        fix = Fix(res.frame_id, res.status, np.asarray(res.xy, float), np.asarray(res.cov, float))
         out = filt.update(fix)
         P, x = filt.position_cov, filt.position
         rows.append({

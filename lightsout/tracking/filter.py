@@ -315,7 +315,6 @@ class Fix:
     status: str
     xy: np.ndarray
     cov: np.ndarray
-    disputed: bool = False
 
     @classmethod
     def from_row(cls, row: Mapping[str, Any]) -> Fix:
@@ -739,11 +738,8 @@ class FixFusionFilter:
                 needs_confirm = cs > 0 and not self.anchored and nis > cs**2
                 # a gated fix may agree with the track as it would be without the latest
                 # accepted fix(es): the odometry sides with it (module docstring)
-                # a disputed fix (the search's own prior preferred another basin) is handled as
-                # one beyond the gate: never taken alone, counted towards re-acquisition
-                over = nis > self.gate or fix.disputed
-                agree = self._agreeing_alt(fix.xy, R) if over else None
-                if not over and not needs_confirm:
+                agree = self._agreeing_alt(fix.xy, R) if nis > self.gate else None
+                if nis <= self.gate and not needs_confirm:
                     # only an anchored track keeps the state without this fix: unanchored, that
                     # state's wide covariance admits nearly any later fix, and a revert would
                     # take a single unconfirmed fix (module docstring)
@@ -758,7 +754,7 @@ class FixFusionFilter:
                     n_undone = self._revert(agree)
                     self._correct(fix.xy, R)
                     decision = "reverted"
-                elif not over:
+                elif nis <= self.gate:
                     if self._try_confirm(fix.xy, R):
                         decision = "confirmed"
                     else:
