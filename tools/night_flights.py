@@ -80,7 +80,9 @@ def _deep_update(base: dict, over: dict) -> dict:
     """``base`` with ``over``'s values, nested dicts merged (neither is modified)."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _deep_update(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = (
+            _deep_update(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        )
     return out
 
 

@@ -36,8 +36,8 @@ Configuration (``default_conf``; override with ``merge_conf``, unknown keys are 
   chooses its basin (0 = not at all, the paper's search). Where a frame carries ``prior_cov`` (the
   closed loop's prediction; the open loop has none) every level but the final one minimises
   ``L(t) + prior_loss_per_nat * m2(t) / 2``, ``m2`` the squared Mahalanobis distance of ``t``
-  from ``prior_xy`` under ``prior_cov + prior_spread(spacing)``; the final level descends on the
-  loss alone from there, so the fix and its covariance are the likelihood's, in the basin the
+  from ``prior_xy`` under ``prior_cov + (s0^2 / 12 + model_sigma_m^2) I`` (``s0`` the first
+  level's spacing); the final level descends on the loss alone from there, so the fix and its covariance are the likelihood's, in the basin the
   posterior prefers. The ambiguity test then reads the first level's posterior. Calibrate with
   ``calibrate_prior_weight`` (docs/localization.md, "The prediction as a prior").
 - ``backend``: ``"fast"`` or ``"reference"``; ``device``: torch device for the fast path;
@@ -789,7 +789,8 @@ def calibrate_prior_weight(
 
     Args:
         surfaces: per frame ``(cands (M, 2), loss (M,))``, the first level of a search about a
-            prior that does not know the truth (the open loop's); non-finite losses are outside.
+            centre that does not know the truth (the open loop's prior, or the closed loop's
+            prediction); non-finite losses are outside the region.
         truths_xy: (N, 2) true positions.
 
     Returns:

@@ -27,8 +27,8 @@ initial radius (``radius_k * init_sigma_m``, clipped).
 track smoothed after the flight, ``smooth_*``: ``lightsout.tracking.smooth``) plus the fix the
 search produced (``fix_x_m, fix_y_m, fix_cov_*``, ``fix_reason``, ``loss``, ``yaw_deg`` of the
 yaw search or 0, ``localize_ms``, and ``prior_moved_m``: how far the prediction, weighed as a
-prior by a localiser with ``prior_loss_per_nat`` > 0, moved the search's first-level choice). ``fixes_table`` turns it back into a fixes table
-(``FIX_COLUMNS``) for ``compare_tracks``.
+prior by a localiser with ``prior_loss_per_nat`` > 0, moved the search's first-level choice).
+``fixes_table`` turns it back into a fixes table (``FIX_COLUMNS``) for ``compare_tracks``.
 
 Configuration (``default_conf``): ``filter`` (overrides of the filter's defaults), ``localize``
 (overrides of ``lightsout.localization.search.default_conf``), ``yaw`` (``tracking.yaw`` conf;

@@ -340,7 +340,7 @@ NIGHT_STREAM_TAG = 0x4E494748  # "NIGH"
 def night_rng(preset: str, site_seed: int, seed: int) -> np.random.Generator:
     """The stream an extra night flight (``fly_night``) draws its route and onboard errors from.
 
-    The site's own flights draw from ``default_rng([site_seed + 1000, crc32(preset)])``. Until
+    The site's own flights draw from ``default_rng([site_seed + 1000, crc32(preset)])``. In
     session 29 this was ``[seed + 1000, crc32(preset), site_seed]``: numpy drops trailing zero
     words of a seed, so over a seed-0 site the night flight of seed ``K`` drew the very numbers a
     seed-``K`` site of that preset draws its own flights from, and seed 0 this site's own. The
