@@ -32,7 +32,6 @@ from lightsout.localization.localize import frame_inputs, load_confusion
 from lightsout.semantic_map import read_map
 from lightsout.tracking import closed_loop as cl
 from lightsout.tracking import fuse_track
-from lightsout.tracking.filter import FixFusionFilter
 
 
 def _study_flight(conf, night: Path, labels: Path, map_dir: Path, confusion: Path) -> pd.DataFrame:
@@ -48,27 +47,18 @@ def _study_flight(conf, night: Path, labels: Path, map_dir: Path, confusion: Pat
         res = inner(fr)
         if res.surfaces:
             cands, loss, n = res.surfaces[0]
-            seen[fr.frame_id] = {"cands": cands, "loss": loss, "n": n, "centre": fr.prior_xy}
+            # the closed loop hands every search the prediction and its covariance
+            seen[fr.frame_id] = {"cands": cands, "loss": loss, "n": n, "centre": fr.prior_xy,
+                                 "P": np.asarray(fr.prior_cov, float)}  # fmt: skip
         return res
 
     loc._localize = spy
-    pcov: dict[int, np.ndarray] = {}
-
-    class Spy(FixFusionFilter):
-        def update(self, fix):
-            pcov[len(pcov)] = self.position_cov.copy()
-            return super().update(fix)
-
-    orig, cl.FixFusionFilter = cl.FixFusionFilter, Spy
-    try:
-        c = conf["closed_loop"]
-        cconf = {**c, "filter": merge_conf(conf["filter"], c["filter"], "tracking.closed_loop")}
-        closed = cl.run_closed_loop(loc, frames, flight.frames, cconf)
-    finally:
-        cl.FixFusionFilter = orig
+    c = conf["closed_loop"]
+    cconf = {**c, "filter": merge_conf(conf["filter"], c["filter"], "tracking.closed_loop")}
+    closed = cl.run_closed_loop(loc, frames, flight.frames, cconf)
     truth = flight.truth.astype({"frame_id": str}).set_index("frame_id")
     rows = []
-    for k, r in closed.reset_index(drop=True).iterrows():
+    for _, r in closed.iterrows():
         fid = str(r.frame_id)
         t = truth.loc[fid, ["x_m", "y_m"]].to_numpy(float)
         row = {"frame_id": fid, "decision": r.decision, "fix_status": r.fix_status, "nis": r.nis,
@@ -82,9 +72,11 @@ def _study_flight(conf, night: Path, labels: Path, map_dir: Path, confusion: Pat
             gap = (loss - lmin) / max(med - lmin, 1e-12)
             best = int(np.nanargmin(np.where(fin, loss, np.nan)))
             near = int(np.argmin(np.linalg.norm(cands - t, axis=1)))
-            S = pcov[k] + np.array([[r.fix_cov_xx, r.fix_cov_xy], [r.fix_cov_xy, r.fix_cov_yy]])
+            # the innovation's covariance: the prediction's plus the fix's (or, where the fix
+            # has none, the localiser's model error)
+            S = s["P"] + np.array([[r.fix_cov_xx, r.fix_cov_xy], [r.fix_cov_xy, r.fix_cov_yy]])
             if not np.all(np.isfinite(S)):
-                S = pcov[k] + 0.66**2 * np.eye(2)
+                S = s["P"] + loc.conf["model_sigma_m"] ** 2 * np.eye(2)
             W = np.linalg.inv(S)
 
             def m2(p, W=W, c=s["centre"]):
@@ -101,7 +93,7 @@ def _study_flight(conf, night: Path, labels: Path, map_dir: Path, confusion: Pat
                 "truth_cell_gap": float(gap[near]),
                 "truth_cell_is_min": bool(near in set(mins.tolist())),
                 "m2_best": m2(cands[best]), "m2_truth_cell": m2(cands[near]),
-                "n_cands": int(fin.sum()), "sigma_pred_m": float(np.sqrt(np.linalg.eigvalsh(pcov[k]).max())),
+                "n_cands": int(fin.sum()), "sigma_pred_m": float(np.sqrt(np.linalg.eigvalsh(s["P"]).max())),
             })  # fmt: skip
         rows.append(row)
     return pd.DataFrame(rows)
