@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -120,6 +121,9 @@ class FrameInput:
             from a filter's predicted covariance.
         prior_cov: (2, 2) covariance of ``prior_xy`` (m^2), e.g. a filter's prediction; with the
             conf's ``prior_loss_per_nat`` > 0 it weighs in the basin choice (module docstring).
+        prior_penalty: ``cands (M, 2) -> (M,)``, a prior's negative log density in loss units
+            (e.g. ``tracking.belief.GridBelief.penalty``); where set it is the prior the basin
+            choice weighs, in place of ``prior_cov``'s Gaussian, whatever ``prior_loss_per_nat``.
     """
 
     frame_id: str
@@ -132,6 +136,7 @@ class FrameInput:
     confidence: np.ndarray | None = None
     search_radius_m: float | None = None
     prior_cov: np.ndarray | None = None
+    prior_penalty: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 @dataclass
@@ -634,12 +639,15 @@ class Localizer:
         )
 
     def _prior_penalty(self, fr: FrameInput):
-        """``cands -> prior_loss_per_nat * m2 / 2`` for a frame with ``prior_cov``, else None.
+        """The frame's ``prior_penalty`` where it has one; else ``cands -> prior_loss_per_nat *
+        m2 / 2`` for a frame with ``prior_cov``; else None.
 
         ``m2`` is under ``prior_cov`` plus, per axis, the variance of the first level's grid
         quantisation (``spacing^2 / 12``) and ``model_sigma_m^2``: a candidate stands for its
         cell, and the map itself is off by that much.
         """
+        if fr.prior_penalty is not None:
+            return fr.prior_penalty
         w = float(self.conf["prior_loss_per_nat"])
         if w == 0 or fr.prior_cov is None:
             return None

@@ -30,6 +30,22 @@ yaw search or 0, ``localize_ms``, and ``prior_moved_m``: how far the prediction,
 prior by a localiser with ``prior_loss_per_nat`` > 0, moved the search's first-level choice).
 ``fixes_table`` turns it back into a fixes table (``FIX_COLUMNS``) for ``compare_tracks``.
 
+With ``belief.enabled`` (off by default and in every profile) a grid belief over the position
+(``lightsout.tracking.belief.GridBelief``, a point-mass filter) runs beside the Kalman filter. It
+moves with the filter's predicted step, blurred by the odometry's noise (the filter's
+``drift_per_m`` times the step's length), and multiplies in each frame's whole-region loss
+surface as a likelihood. Per frame it
+
+* widens the search square, where needed, to cover its mode;
+* with ``choose``, weighs in the search's basin choice as the prior (its nats, in loss units);
+* hands the filter an ``ok`` fix with less than ``veto_below`` of its mass within ``support_m``
+  as ``ambiguous`` (skipped), and an ``ambiguous`` one with at least ``take_above`` as ``ok``;
+* where a fix holds ``take_above`` of the mass and the filter's prediction less than
+  ``veto_below``, tells the filter to re-initialise on it should its gate reject it
+  (``FixFusionFilter.update(..., force=True)``).
+
+The columns ``belief_fix_mass`` and ``belief_pred_mass`` hold those two masses (NaN when off).
+
 Configuration (``default_conf``): ``filter`` (overrides of the filter's defaults), ``localize``
 (overrides of ``lightsout.localization.search.default_conf``), ``yaw`` (``tracking.yaw`` conf;
 ``enabled: false`` = translation only), ``max_frames`` (0 = all).
@@ -47,6 +63,8 @@ import pandas as pd
 
 from ..config import merge_conf
 from ..localization.search import FrameInput, FrameResult, Localizer
+from .belief import GridBelief
+from .belief import default_conf as belief_default_conf
 from .filter import Fix, FixFusionFilter
 from .filter import default_conf as filter_default_conf
 from .fuse import FIX_COLUMNS, FUSED_COLUMNS, check_prior
@@ -61,13 +79,14 @@ default_conf: dict[str, Any] = {
     "filter": dict(filter_default_conf),
     "localize": {},
     "yaw": dict(yaw_default_conf),
+    "belief": dict(belief_default_conf),
     "max_frames": 0,
 }
 
 CLOSED_LOOP_COLUMNS = [
     *FUSED_COLUMNS,
     "fix_x_m", "fix_y_m", "fix_cov_xx", "fix_cov_xy", "fix_cov_yy", "fix_reason", "loss",
-    "yaw_deg", "localize_ms", "prior_moved_m",
+    "yaw_deg", "localize_ms", "prior_moved_m", "belief_fix_mass", "belief_pred_mass",
 ]  # fmt: skip
 
 
@@ -121,12 +140,25 @@ def run_closed_loop(
     t = prior.time_s.to_numpy(float)
     filt = FixFusionFilter(c["filter"], record=True)
     filt.initialise(pxy[0])
+    belief = GridBelief(c["belief"]) if c["belief"]["enabled"] else None
+    if belief is not None:
+        belief.reset(pxy[0], filt.conf["init_sigma_m"])
     rows = []
     for k in range(n):
         if k == 0:
             centre, radius = filt.position, filt.search_radius()
         else:
-            centre, radius = filt.predict(pxy[k] - pxy[k - 1], t[k] - t[k - 1])
+            before = filt.position
+            d = pxy[k] - pxy[k - 1]
+            centre, radius = filt.predict(d, t[k] - t[k - 1])
+            if belief is not None:
+                sigma = filt.conf["drift_per_m"] * float(np.linalg.norm(d))
+                belief.predict(centre - before, sigma, centre)
+        penalty = None
+        if belief is not None:
+            reach = float(np.abs(belief.mode() - centre).max()) + belief.conf["support_m"]
+            radius = min(max(radius, reach), filt.conf["radius_max_m"])
+            penalty = belief.penalty() if belief.conf["choose"] else None
         # the prediction's covariance goes with it: a localiser whose conf weighs the prior
         # (``prior_loss_per_nat``) chooses its basin by the posterior
         fr = replace(
@@ -134,10 +166,15 @@ def run_closed_loop(
             prior_xy=np.asarray(centre, float),
             search_radius_m=float(radius),
             prior_cov=filt.position_cov.copy(),
+            prior_penalty=penalty,
         )
         res, yaw_deg, ms = _localize(localizer, fr, c["yaw"])
-        fix = Fix(res.frame_id, res.status, np.asarray(res.xy, float), np.asarray(res.cov, float))
-        out = filt.update(fix)
+        status, force = res.status, False
+        fix_mass = pred_mass = float("nan")
+        if belief is not None:
+            status, force, fix_mass, pred_mass = _consult(belief, res, centre)
+        fix = Fix(res.frame_id, status, np.asarray(res.xy, float), np.asarray(res.cov, float))
+        out = filt.update(fix, force=force)
         P, x = filt.position_cov, filt.position
         rows.append({
             "frame_id": ids[k], "time_s": t[k], "x_m": x[0], "y_m": x[1],
@@ -149,7 +186,8 @@ def run_closed_loop(
             "fix_x_m": res.xy[0], "fix_y_m": res.xy[1], "fix_cov_xx": res.cov[0, 0],
             "fix_cov_xy": res.cov[0, 1], "fix_cov_yy": res.cov[1, 1], "fix_reason": res.reason,
             "loss": res.loss, "yaw_deg": yaw_deg, "localize_ms": ms,
-            "prior_moved_m": res.prior_moved_m,
+            "prior_moved_m": res.prior_moved_m, "belief_fix_mass": fix_mass,
+            "belief_pred_mass": pred_mass,
         })  # fmt: skip
         logger.debug(
             "frame %s: r=%.1f m, fix %s, %s, %s",
@@ -171,6 +209,26 @@ def run_closed_loop(
         float(df.search_radius_m.max()),
     )
     return df
+
+
+def _consult(
+    belief: GridBelief, res: FrameResult, centre: np.ndarray
+) -> tuple[str, bool, float, float]:
+    """The belief's say on a frame's fix (module docstring): it takes the frame's evidence,
+    then returns the status to hand the filter, whether to force it, and the belief's mass near
+    the fix and near the prediction."""
+    bc = belief.conf
+    if res.surfaces and res.status in bc["update_status"]:
+        cands, loss, n = res.surfaces[0]
+        belief.update(cands, loss, n)
+    fix_mass, pred_mass = belief.mass_near(res.xy), belief.mass_near(centre)
+    status = res.status
+    if status == "ok" and fix_mass < bc["veto_below"]:
+        status = "ambiguous"
+    elif status == "ambiguous" and fix_mass >= bc["take_above"]:
+        status = "ok"
+    force = status == "ok" and fix_mass >= bc["take_above"] and pred_mass < bc["veto_below"]
+    return status, force, fix_mass, pred_mass
 
 
 def fixes_table(closed: pd.DataFrame) -> pd.DataFrame:

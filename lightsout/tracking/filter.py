@@ -699,17 +699,27 @@ class FixFusionFilter:
         ):
             return False
         z_last, R_last, _ = self._rejected[-1]
-        self.x[:2] = self.x[:2] + z_last  # stored as corrections: re-centre on the latest fix
-        self.P[:2, :2] = R_last.copy()
-        self.P[:2, 2:] = 0.0
-        self.P[2:, :2] = 0.0
+        self._recentre(self.x[:2] + z_last, R_last)  # stored as corrections
         return True
 
-    def update(self, fix: Fix | Mapping[str, Any] | None) -> UpdateOutcome:
+    def _recentre(self, z: np.ndarray, R: np.ndarray) -> None:
+        """Re-initialise the position on fix ``z`` with its covariance ``R``; the bias states
+        keep their estimates and lose their correlation with the position."""
+        self.x[:2] = z
+        self.P[:2, :2] = R.copy()
+        self.P[:2, 2:] = 0.0
+        self.P[2:, :2] = 0.0
+
+    def update(self, fix: Fix | Mapping[str, Any] | None, force: bool = False) -> UpdateOutcome:
         """Correct the prediction with a fix, or record that the frame had none.
 
         Args:
             fix: a ``Fix``, a mapping with the fixes-table columns, or ``None`` (no fix this frame).
+            force: the caller's own evidence says the track is wrong and this fix right (the
+                closed loop's grid belief, ``lightsout.tracking.belief``): a fix the gate
+                rejects then re-initialises the track on it at once (decision ``reacquired``)
+                instead of waiting for ``reacquire_n`` fixes that agree. A fix the gate passes
+                is taken as without it.
 
         Returns:
             The decision (``accepted``, ``gated``, ``skipped_status``, ``invalid``, ``reacquired``,
@@ -775,8 +785,12 @@ class FixFusionFilter:
             self._anchored = True
         else:
             self.n_since_accept += 1
-            if decision == "gated" and self._try_reacquire():
+            if decision == "gated" and force:
+                self._recentre(fix.xy, R)
                 decision = "reacquired"
+            elif decision == "gated" and self._try_reacquire():
+                decision = "reacquired"
+            if decision == "reacquired":
                 self._drop_alt()
                 self.n_since_accept = 0
                 self._rejected = []
