@@ -90,7 +90,13 @@ track:
     # clip(radius_k * sigma * (1 + growth * frames_since_accept), radius_min_m, radius_max_m)
     # (the closed loop's own localiser takes the localize stage's model_sigma_m, repeated here
     # because a stage reads only its own section)
-    closed_loop: {enabled: true, yaw: {enabled: false}, localize: {model_sigma_m: 0.66}}
+    # belief (session 31): a grid belief over the position (a point-mass filter) keeps every
+    # frame's loss surface beside the filter, vetoes ok fixes it holds under 0.2 of its mass near,
+    # and re-anchors the filter on a fix it holds where the prediction holds little; settings fixed
+    # before it ran (loss_per_nat: session 30's calibration on the default sites). On the 39 night
+    # flights of pier, vic and city the closed loop went from 1.72 to 1.53 m pooled, 35 to 38
+    # flights under 2.18 m (docs/tracking.md, "Session 31")
+    closed_loop: {enabled: true, yaw: {enabled: false}, localize: {model_sigma_m: 0.66}, belief: {enabled: true}}
     # track.rrd: the fused and the closed-loop tracks (world/trajectory/{fused,closed_loop})
     write_rrd: true
     # inject yaw errors into the first max_frames frames' attitude; translation-only vs yaw search

@@ -51,6 +51,7 @@ default_conf: dict[str, Any] = {
     # place then makes the fix the prior's own (tests/tracking/test_belief.py)
     "choose": False,
     "update_status": ["ok", "ambiguous"],  # fixes whose first-level surface is evidence
+    "cover_mode": True,  # widen the search square to cover the belief's mode
 }
 
 

@@ -36,7 +36,7 @@ moves with the filter's predicted step, blurred by the odometry's noise (the fil
 ``drift_per_m`` times the step's length), and multiplies in each frame's whole-region loss
 surface as a likelihood. Per frame it
 
-* widens the search square, where needed, to cover its mode;
+* with ``cover_mode``, widens the search square, where needed, to cover its mode;
 * with ``choose``, weighs in the search's basin choice as the prior (its nats, in loss units);
 * hands the filter an ``ok`` fix with less than ``veto_below`` of its mass within ``support_m``
   as ``ambiguous`` (skipped), and an ``ambiguous`` one with at least ``take_above`` as ``ok``;
@@ -156,8 +156,9 @@ def run_closed_loop(
                 belief.predict(centre - before, sigma, centre)
         penalty = None
         if belief is not None:
-            reach = float(np.abs(belief.mode() - centre).max()) + belief.conf["support_m"]
-            radius = min(max(radius, reach), filt.conf["radius_max_m"])
+            if belief.conf["cover_mode"]:
+                reach = float(np.abs(belief.mode() - centre).max()) + belief.conf["support_m"]
+                radius = min(max(radius, reach), filt.conf["radius_max_m"])
             penalty = belief.penalty() if belief.conf["choose"] else None
         # the prediction's covariance goes with it: a localiser whose conf weighs the prior
         # (``prior_loss_per_nat``) chooses its basin by the posterior
