@@ -46,7 +46,7 @@ default_conf: dict[str, Any] = {
     "floor": 1e-3,  # share of the mass spread uniformly every frame
     "support_m": 3.0,  # mass_near's radius for a fix and for the prediction
     "veto_below": 0.2,  # an ok fix with less mass near it goes to the filter as ambiguous
-    "take_above": 0.6,  # a fix with this much, while the prediction has < veto_below: re-anchor
+    "take_above": 0.6,  # an ok fix with this much, the prediction < veto_below: re-anchor
     # the belief's nats weigh in the search's basin choice: off, because a prior about a wrong
     # place then makes the fix the prior's own (tests/tracking/test_belief.py)
     "choose": False,

@@ -39,10 +39,15 @@ surface as a likelihood. Per frame it
 * with ``cover_mode``, widens the search square, where needed, to cover its mode;
 * with ``choose``, weighs in the search's basin choice as the prior (its nats, in loss units);
 * hands the filter an ``ok`` fix with less than ``veto_below`` of its mass within ``support_m``
-  as ``ambiguous`` (skipped), and an ``ambiguous`` one with at least ``take_above`` as ``ok``;
-* where a fix holds ``take_above`` of the mass and the filter's prediction less than
-  ``veto_below``, tells the filter to re-initialise on it should its gate reject it
-  (``FixFusionFilter.update(..., force=True)``).
+  as ``ambiguous`` (skipped);
+* where an ``ok`` fix holds ``take_above`` of the mass and the filter's prediction less than
+  ``veto_below`` while the filter is anchored, tells the filter to re-initialise on it should
+  its gate reject it (``FixFusionFilter.update(..., force=True)``). An unanchored filter (at the
+  start, or in dead reckoning) keeps its own rule for far fixes, confirmation by a second one.
+
+It never turns a fix the localiser called ``ambiguous`` into one the filter may take: on west
+(50 m AGL, the observability limit) the surfaces agree on wrong places, and a first version that
+did (e80f63b) re-anchored the track 50 m off on the second frame (docs/tracking.md, "Session 31").
 
 The columns ``belief_fix_mass`` and ``belief_pred_mass`` hold those two masses (NaN when off).
 
@@ -173,7 +178,7 @@ def run_closed_loop(
         status, force = res.status, False
         fix_mass = pred_mass = float("nan")
         if belief is not None:
-            status, force, fix_mass, pred_mass = _consult(belief, res, centre)
+            status, force, fix_mass, pred_mass = _consult(belief, res, centre, filt.anchored)
         fix = Fix(res.frame_id, status, np.asarray(res.xy, float), np.asarray(res.cov, float))
         out = filt.update(fix, force=force)
         P, x = filt.position_cov, filt.position
@@ -213,11 +218,11 @@ def run_closed_loop(
 
 
 def _consult(
-    belief: GridBelief, res: FrameResult, centre: np.ndarray
+    belief: GridBelief, res: FrameResult, centre: np.ndarray, anchored: bool
 ) -> tuple[str, bool, float, float]:
     """The belief's say on a frame's fix (module docstring): it takes the frame's evidence,
     then returns the status to hand the filter, whether to force it, and the belief's mass near
-    the fix and near the prediction."""
+    the fix and near the prediction (``anchored``: the filter's, before this frame)."""
     bc = belief.conf
     if res.surfaces and res.status in bc["update_status"]:
         cands, loss, n = res.surfaces[0]
@@ -226,9 +231,12 @@ def _consult(
     status = res.status
     if status == "ok" and fix_mass < bc["veto_below"]:
         status = "ambiguous"
-    elif status == "ambiguous" and fix_mass >= bc["take_above"]:
-        status = "ok"
-    force = status == "ok" and fix_mass >= bc["take_above"] and pred_mass < bc["veto_below"]
+    force = (
+        anchored
+        and status == "ok"
+        and fix_mass >= bc["take_above"]
+        and pred_mass < bc["veto_below"]
+    )
     return status, force, fix_mass, pred_mass
 
 

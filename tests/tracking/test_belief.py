@@ -177,33 +177,59 @@ def test_the_belief_keeps_the_basin_a_few_deeper_wrong_ones_would_take():
     assert (veto.belief_fix_mass.iloc[5:8] < 0.2).all() and (veto.fix_status == "ok").all()
 
 
-def test_a_track_that_starts_wrong_is_reanchored_by_the_belief_sooner():
-    # the onboard prior starts 15 m east of the truth and the filter is sure of it (2 m): its
-    # gate rejects the right fixes until re-acquisition; the belief, which keeps every surface,
-    # moves to the truth's basin and has the filter re-anchor on it as soon as it holds it
-    n = 12
+def _straight(n, offset=None):
     truths = np.c_[40.0 * np.arange(n), np.zeros(n)]
+    prior_xy = truths.copy() if offset is None else truths + offset
     prior = pd.DataFrame({"frame_id": [f"{k:02d}" for k in range(n)], "time_s": np.arange(n),
-                          "x_m": truths[:, 0] + 15.0, "y_m": truths[:, 1]})  # fmt: skip
+                          "x_m": prior_xy[:, 0], "y_m": prior_xy[:, 1]})  # fmt: skip
     cam = camera_preset("h20t_thermal").scaled(0.25)
     frames = [FrameInput(f"{k:02d}", None, cam, np.eye(3), 100.0, truths[k]) for k in range(n)]
-    conf = {"filter": {"init_sigma_m": 2.0, "drift_per_m": 0.04, "reacquire_n": 3}}
+    return truths, prior, frames
 
-    def first_right(belief):
-        c = {**conf, "belief": belief} if belief else conf
-        cl = run_closed_loop(_SurfaceLocalizer(truths, set()), frames, prior, c)
-        e = np.hypot(cl.x_m - truths[:, 0], cl.y_m - truths[:, 1])
-        return int(np.argmax(e < 1.0)) if (e < 1.0).any() else n, cl
 
-    k_alone, alone = first_right(None)
-    k_belief, withb = first_right({"enabled": True, "loss_per_nat": 0.05})
-    assert alone.decision.iloc[k_alone] == withb.decision.iloc[k_belief] == "reacquired"
-    assert k_belief < k_alone < n
-    # the wrong fixes before it (the loss's best inside a square that misses the truth) were
-    # vetoed, not gated, so they were no evidence against the filter
-    assert (withb.decision.iloc[:k_belief] == "skipped_status").all()
+def _first_right(truths, frames, prior, conf, k0=0):
+    cl = run_closed_loop(_SurfaceLocalizer(truths, set()), frames, prior, conf)
+    e = np.hypot(cl.x_m - truths[:, 0], cl.y_m - truths[:, 1])[k0:]
+    return (k0 + int(np.argmax(e < 1.0)) if (e < 1.0).any() else len(truths)), cl
+
+
+CONF = {"filter": {"init_sigma_m": 2.0, "drift_per_m": 0.04, "reacquire_n": 3}}
+
+
+def test_an_anchored_track_the_odometry_throws_off_is_reanchored_sooner():
+    # the odometry's step into frame 6 is 10 m too long: the prediction is 10 m off, and the
+    # filter (anchored, sure of itself) gates the right fixes of frames 6 and 7. The belief, moved
+    # by the same step, weighs frame 6's surface against it: it vetoes that fix, which it does not
+    # yet hold, and on frame 7 holds the fix and not the prediction: the filter re-anchors on it
+    offset = np.zeros((16, 2))
+    offset[6:, 0] = 10.0
+    truths, prior, frames = _straight(16, offset)
+    k_alone, alone = _first_right(truths, frames, prior, CONF, k0=6)
+    bconf = {**CONF, "belief": {"enabled": True, "loss_per_nat": 0.05}}
+    k_belief, withb = _first_right(truths, frames, prior, bconf, k0=6)
+    assert list(alone.decision.iloc[6:9]) == ["gated", "gated", "accepted"] and k_alone == 8
+    assert list(withb.decision.iloc[6:8]) == ["skipped_status", "reacquired"] and k_belief == 7
+    assert withb.belief_pred_mass.iloc[7] < 0.2 and withb.belief_fix_mass.iloc[7] >= 0.6
+
+
+def test_an_unanchored_track_keeps_its_own_rule_and_choose_locks_in():
+    # the onboard prior starts 15 m east of the truth and the filter is sure of it (2 m): not
+    # yet anchored, it needs agreeing fixes to move (re-acquisition), and the belief does not
+    # force it there: on west's misleading surfaces that forced a track 50 m off
+    truths, prior, frames = _straight(12, np.array([15.0, 0.0]))
+    k_alone, alone = _first_right(truths, frames, prior, CONF)
+    bconf = {**CONF, "belief": {"enabled": True, "loss_per_nat": 0.05}}
+    k_belief, withb = _first_right(truths, frames, prior, bconf)
+    assert alone.decision.iloc[k_alone] == "reacquired" and k_alone < 12
+    # the belief vetoes the first fixes (the loss's best in a square that misses the truth), so
+    # they are no evidence for the filter's re-acquisition, which then takes longer: the filter
+    # moves by its confirmation rule, a far fix held until a second agrees, not by force
+    assert (withb.decision.iloc[:3] == "skipped_status").all()
+    assert withb.decision.iloc[k_belief] == "confirmed" and k_alone < k_belief < 12
+    assert not withb.decision.iloc[:k_belief].isin(["reacquired", "accepted"]).any()
     # weighing in the basin choice, the same belief, still about the wrong start, makes the fix
     # the prediction's own: the filter takes it, and the track stays wrong for longer
-    k_choose, choose = first_right({"enabled": True, "loss_per_nat": 0.05, "choose": True})
+    choose = {**CONF, "belief": {"enabled": True, "loss_per_nat": 0.05, "choose": True}}
+    k_choose, chosen = _first_right(truths, frames, prior, choose)
     assert k_choose > k_alone
-    assert (choose.decision.iloc[:k_alone] == "accepted").all()
+    assert (chosen.decision.iloc[:k_alone] == "accepted").all()
