@@ -18,10 +18,11 @@ and ``loss_per_nat`` reads the loss as a negative log-likelihood (``calibrate_pr
 ``lightsout.localization.search`` fits it on surfaces with known truth). A share ``floor`` of
 the mass is spread over the grid every frame, so no cell is ever ruled out.
 
-The closed loop (``closed_loop.belief``, off by default) keeps the Kalman filter as the estimator
-and asks the belief three things per frame: its nats as a prior for the search's basin choice
-(``penalty``), how much mass lies near the fix and near the filter's prediction (``mass_near``),
-and where its mode is, so that the search square covers it.
+The closed loop (``closed_loop.belief``: off in the library's defaults, on in every profile)
+keeps the Kalman filter as the estimator and asks the belief three things per frame: its nats
+as a prior for the search's basin choice (``penalty``), how much mass lies near the fix and near
+the filter's prediction (``mass_near``), and where its mode is, so that the search square covers
+it.
 
 The grid is ``(2 k + 1)^2`` cells of ``cell_m`` about an anchor (the filter's prediction). It
 moves with the odometry exactly (its origin shifts by ``d``, no resampling) and is re-anchored

@@ -30,11 +30,11 @@ yaw search or 0, ``localize_ms``, and ``prior_moved_m``: how far the prediction,
 prior by a localiser with ``prior_loss_per_nat`` > 0, moved the search's first-level choice).
 ``fixes_table`` turns it back into a fixes table (``FIX_COLUMNS``) for ``compare_tracks``.
 
-With ``belief.enabled`` (off by default and in every profile) a grid belief over the position
-(``lightsout.tracking.belief.GridBelief``, a point-mass filter) runs beside the Kalman filter. It
-moves with the filter's predicted step, blurred by the odometry's noise (the filter's
-``drift_per_m`` times the step's length), and multiplies in each frame's whole-region loss
-surface as a likelihood. Per frame it
+With ``belief.enabled`` (off in the library's defaults, on in every profile since session 31) a
+grid belief over the position (``lightsout.tracking.belief.GridBelief``, a point-mass filter)
+runs beside the Kalman filter. It moves with the filter's predicted step, blurred by the
+odometry's noise (the filter's ``drift_per_m`` times the step's length), and multiplies in each
+frame's whole-region loss surface as a likelihood. Per frame it
 
 * with ``cover_mode``, widens the search square, where needed, to cover its mode;
 * with ``choose``, weighs in the search's basin choice as the prior (its nats, in loss units);
