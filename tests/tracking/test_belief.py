@@ -150,33 +150,6 @@ class _SurfaceLocalizer:
         )  # fmt: skip
 
 
-def test_the_belief_keeps_the_basin_a_few_deeper_wrong_ones_would_take():
-    n = 16
-    truths = np.c_[40.0 * np.arange(n), np.zeros(n)]
-    prior = pd.DataFrame({"frame_id": [f"{k:02d}" for k in range(n)], "time_s": np.arange(n),
-                          "x_m": truths[:, 0], "y_m": truths[:, 1]})  # fmt: skip
-    cam = camera_preset("h20t_thermal").scaled(0.25)
-    frames = [FrameInput(f"{k:02d}", None, cam, np.eye(3), 100.0, truths[k]) for k in range(n)]
-    wrong = {5, 6, 7}
-    conf = {"filter": {"init_sigma_m": 2.0, "drift_per_m": 0.04, "reacquire_n": 3}}
-    alone = run_closed_loop(_SurfaceLocalizer(truths, wrong), frames, prior, conf)
-    e_alone = np.hypot(alone.x_m - truths[:, 0], alone.y_m - truths[:, 1])
-    # without the belief the filter takes the deeper wrong basin (5 m off, inside its gate)
-    assert e_alone[5:8].max() > 3.0, e_alone.round(2)
-    bconf = {**conf, "belief": {"enabled": True, "loss_per_nat": 0.05, "choose": True}}
-    withb = run_closed_loop(_SurfaceLocalizer(truths, wrong), frames, prior, bconf)
-    e_with = np.hypot(withb.x_m - truths[:, 0], withb.y_m - truths[:, 1])
-    assert e_with.max() < 1.0, e_with.round(2)
-    assert withb.belief_fix_mass.notna().all() and alone.belief_fix_mass.isna().all()
-    # not weighing in the choice, the belief still vetoes the wrong fixes: the filter skips them
-    bconf["belief"]["choose"] = False
-    veto = run_closed_loop(_SurfaceLocalizer(truths, wrong), frames, prior, bconf)
-    e_veto = np.hypot(veto.x_m - truths[:, 0], veto.y_m - truths[:, 1])
-    assert e_veto.max() < 1.0, e_veto.round(2)
-    assert (veto.decision.iloc[5:8] == "skipped_status").all()
-    assert (veto.belief_fix_mass.iloc[5:8] < 0.2).all() and (veto.fix_status == "ok").all()
-
-
 def _straight(n, offset=None):
     truths = np.c_[40.0 * np.arange(n), np.zeros(n)]
     prior_xy = truths.copy() if offset is None else truths + offset
@@ -194,6 +167,28 @@ def _first_right(truths, frames, prior, conf, k0=0):
 
 
 CONF = {"filter": {"init_sigma_m": 2.0, "drift_per_m": 0.04, "reacquire_n": 3}}
+
+
+def test_the_belief_keeps_the_basin_a_few_deeper_wrong_ones_would_take():
+    truths, prior, frames = _straight(16)
+    wrong = {5, 6, 7}
+    conf = CONF
+    alone = run_closed_loop(_SurfaceLocalizer(truths, wrong), frames, prior, conf)
+    e_alone = np.hypot(alone.x_m - truths[:, 0], alone.y_m - truths[:, 1])
+    # without the belief the filter takes the deeper wrong basin (5 m off, inside its gate)
+    assert e_alone[5:8].max() > 3.0, e_alone.round(2)
+    bconf = {**conf, "belief": {"enabled": True, "loss_per_nat": 0.05, "choose": True}}
+    withb = run_closed_loop(_SurfaceLocalizer(truths, wrong), frames, prior, bconf)
+    e_with = np.hypot(withb.x_m - truths[:, 0], withb.y_m - truths[:, 1])
+    assert e_with.max() < 1.0, e_with.round(2)
+    assert withb.belief_fix_mass.notna().all() and alone.belief_fix_mass.isna().all()
+    # not weighing in the choice, the belief still vetoes the wrong fixes: the filter skips them
+    bconf["belief"]["choose"] = False
+    veto = run_closed_loop(_SurfaceLocalizer(truths, wrong), frames, prior, bconf)
+    e_veto = np.hypot(veto.x_m - truths[:, 0], veto.y_m - truths[:, 1])
+    assert e_veto.max() < 1.0, e_veto.round(2)
+    assert (veto.decision.iloc[5:8] == "skipped_status").all()
+    assert (veto.belief_fix_mass.iloc[5:8] < 0.2).all() and (veto.fix_status == "ok").all()
 
 
 def test_an_anchored_track_the_odometry_throws_off_is_reanchored_sooner():
